@@ -1,0 +1,12 @@
+"""floorloop.protocol: the robot wire protocol (SPEC.md). Frames, messages and transports."""
+from . import messages
+from .errors import ProtocolError
+from .frame import (BROADCAST_ROBOT_ID, KEY_SIZE, MAX_FRAME_SIZE, Frame, ReplayWindow, Sender,
+                    decode_frame, encode_frame)
+from .tables import PARAMS, Capability, ErrorCode, Fault, ParamId, RobotState
+
+__all__ = [
+    "BROADCAST_ROBOT_ID", "KEY_SIZE", "MAX_FRAME_SIZE", "Capability", "ErrorCode", "Fault", "Frame",
+    "PARAMS", "ParamId", "ProtocolError", "ReplayWindow", "RobotState", "Sender", "decode_frame",
+    "encode_frame", "messages",
+]

@@ -1,0 +1,57 @@
+// CRC-16/MCRF4XX: poly 0x1021 reflected (0x8408), init 0xFFFF, reflected
+// input and output, no final xor. Check value for "123456789" is 0x6F91.
+//
+// Header-only and freestanding: only C headers, no heap, no exceptions.
+#pragma once
+
+#include <stddef.h>
+#include <stdint.h>
+
+namespace floorloop {
+namespace protocol {
+
+inline constexpr uint16_t kCrcInit = 0xFFFF;
+
+namespace detail {
+
+// kCrcNibbleTable[n] is the CRC register contribution of the 4-bit value n
+// shifted out through the reflected polynomial. A 16-entry table costs 32
+// bytes, against 512 for the usual byte-wise table.
+inline constexpr uint16_t kCrcNibbleTable[16] = {
+    0x0000, 0x1081, 0x2102, 0x3183, 0x4204, 0x5285, 0x6306, 0x7387,
+    0x8408, 0x9489, 0xA50A, 0xB58B, 0xC60C, 0xD68D, 0xE70E, 0xF78F,
+};
+
+}  // namespace detail
+
+// Feeds one byte into a running CRC. Reflected, so the low nibble goes first.
+inline constexpr uint16_t crc16_accumulate(uint16_t crc, uint8_t byte) {
+  crc = static_cast<uint16_t>((crc >> 4) ^
+                              detail::kCrcNibbleTable[(crc ^ byte) & 0x0F]);
+  crc = static_cast<uint16_t>((crc >> 4) ^
+                              detail::kCrcNibbleTable[(crc ^ (byte >> 4)) & 0x0F]);
+  return crc;
+}
+
+// Continues a running CRC over `len` bytes; start from kCrcInit.
+inline constexpr uint16_t crc16_update(uint16_t crc, const uint8_t* data,
+                                       size_t len) {
+  for (size_t i = 0; i < len; ++i) crc = crc16_accumulate(crc, data[i]);
+  return crc;
+}
+
+// One-shot CRC of a buffer.
+inline constexpr uint16_t crc16(const uint8_t* data, size_t len) {
+  return crc16_update(kCrcInit, data, len);
+}
+
+namespace detail {
+// Compile-time self-check against the catalogue check value, so a wrong
+// table can never be flashed.
+inline constexpr uint8_t kCrcCheckInput[9] = {'1', '2', '3', '4', '5',
+                                              '6', '7', '8', '9'};
+static_assert(crc16(kCrcCheckInput, 9) == 0x6F91, "CRC-16/MCRF4XX check");
+}  // namespace detail
+
+}  // namespace protocol
+}  // namespace floorloop

@@ -1,0 +1,1 @@
+"""floorloop.sim_bridge."""

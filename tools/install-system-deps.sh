@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Installs the Debian 12 packages floorloop builds and tests with, when they are missing:
+#   cmake, ninja-build, g++, libgtest-dev   the C++ build and its unit tests
+#   clang, libclang-rt-14-dev               libFuzzer with ASan/UBSan for the C++ decoder
+#   gcc-xtensa-lx106, binutils-xtensa-lx106, picolibc-xtensa-lx106-elf
+#                                           the ESP8266 (lx106) cross-compile check
+#   python3-venv                            the project's .venv
+set -euo pipefail
+packages=(cmake ninja-build g++ libgtest-dev clang libclang-rt-14-dev
+          gcc-xtensa-lx106 binutils-xtensa-lx106 picolibc-xtensa-lx106-elf python3-venv)
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
+done
+[ ${#missing[@]} -eq 0 ] && exit 0
+echo "installing Debian packages: ${missing[*]}"
+sudo=""
+[ "$(id -u)" -eq 0 ] || sudo="sudo"
+$sudo apt-get update -q
+DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q --no-install-recommends "${missing[@]}"
