@@ -38,6 +38,7 @@ cross-size: deps
 	mkdir -p $(BUILD)/xtensa
 	xtensa-lx106-elf-g++ $(XTENSA_FLAGS) -c protocol/cpp/xtensa_check.cpp -o $(BUILD)/xtensa/protocol_codec.o
 	xtensa-lx106-elf-size $(BUILD)/xtensa/protocol_codec.o
+	@! xtensa-lx106-elf-objdump -h $(BUILD)/xtensa/protocol_codec.o | grep -E "\.(ctors|init_array)" || (echo "global constructors in the codec" && false)
 
 fuzz-build: $(BUILD)/fuzz/fuzz_decode
 

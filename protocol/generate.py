@@ -74,10 +74,11 @@ def cpp_member(f: sc.Field) -> str:
 def cpp_accessors(f: sc.Field) -> list[str]:
     if not f.is_scaled:
         return []
-    real = "double" if f.type == "u64" else "float"
-    suffix = "" if real == "double" else "f"
-    factor = f"1e{-f.scale_exp}{suffix}" if real == "double" else f"{10 ** -f.scale_exp}.0f"
     lo, hi = raw_range(f)
+    # float keeps every wire step only up to 2^24 steps; wider fields get double accessors.
+    real = "double" if max(abs(lo), abs(hi)) > (1 << 24) else "float"
+    suffix = "" if real == "double" else "f"
+    factor = f"{10 ** -f.scale_exp}.0{suffix}"
     hi = min(hi, 0x7FFF_FFFF_FFFF_FFFF)  # saturate_round works in int64_t
     return [
         f"{real} {f.name}() const {{ return static_cast<{real}>({f.name}_raw) / {factor}; }}",
@@ -173,19 +174,27 @@ def cpp_from_values(m: sc.Message) -> list[str]:
     tail = m.fields[-1] if m.fields[-1].type == "char" else None
     count = "count < {0} || count > {1}".format(len(fixed), len(fixed) + tail.max_len) if tail \
         else f"count != {len(fixed)}"
-    lines = ["// The inverse of to_values; false when count does not fit the message. Ranges are not checked.",
+    lines = ["// The inverse of to_values; false when count or a value does not fit the message's types.",
+             "// The table's ranges are checked by check(), not here.",
              "bool from_values(const int64_t* values, size_t count) {",
              f"    if ({count}) return false;"]
     for i, f in enumerate(fixed):
         member = f.name + "_raw" if f.is_scaled else f.name
+        if f.type == "u64":  # int64_t carries all 64 bits (two's complement)
+            lines.append(f"    {member} = static_cast<uint64_t>(values[{i}]);")
+            continue
+        lo, hi = sc.TYPE_RANGES["u32" if f.type == "f32" else f.type]
+        lines.append(f"    if (values[{i}] < {lo}LL || values[{i}] > {hi}LL) return false;")
         if f.type == "f32":
             lines.append(f"    {member} = float_from_bits(static_cast<uint32_t>(values[{i}]));")
         else:
             lines.append(f"    {member} = static_cast<{CPP_TYPES[f.type]}>(values[{i}]);")
     if tail:
         lines.append(f"    {tail.name}_len = static_cast<uint8_t>(count - {len(fixed)});")
-        lines.append(f"    for (uint8_t i = 0; i < {tail.name}_len; ++i) "
-                     f"{tail.name}[i] = static_cast<char>(values[{len(fixed)} + i]);")
+        lines.append(f"    for (uint8_t i = 0; i < {tail.name}_len; ++i) {{")
+        lines.append(f"        if (values[{len(fixed)} + i] < 0 || values[{len(fixed)} + i] > 255) return false;")
+        lines.append(f"        {tail.name}[i] = static_cast<char>(values[{len(fixed)} + i]);")
+        lines.append("    }")
     lines += ["    return true;", "}"]
     return lines
 
@@ -266,8 +275,8 @@ def generate_cpp(s: sc.Schema) -> str:
         out.append(f"        case {m.class_name}::kId: {{ {m.class_name} m; m.decode(payload, len); "
                    "return m.to_values(values, capacity); }")
     out += ["    }", "    return 0;", "}", "",
-            "// Encodes a payload from wire values (see from_values); 0 when they do not fit or are out of range.",
-            "// out needs room for the message's kMaxSize bytes.",
+            "// Encodes a payload from wire values (see from_values) and returns its size; *error says whether",
+            "// it worked (a size of 0 is also the valid size of an empty payload). out needs kMaxSize bytes.",
             "inline size_t payload_from_values(uint8_t id, const int64_t* values, size_t count, uint8_t* out, "
             "Error* error) {",
             "    *error = Error::kOk;",

@@ -1,5 +1,6 @@
 # Protocol codec component: header-only C++17 primitives shared by the
-# ESP8266 firmware and the host stack, plus their host-side unit tests.
+# ESP8266 firmware and the host stack, plus their host-side unit tests and the
+# C ABI that Python loads through ctypes.
 cmake_minimum_required(VERSION 3.25)
 
 add_library(floorloop_protocol INTERFACE)
@@ -7,13 +8,45 @@ target_include_directories(floorloop_protocol
   INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_compile_features(floorloop_protocol INTERFACE cxx_std_17)
 
+# Everything built here compiles warning-free, in standard C++.
+function(floorloop_strict target)
+  set_target_properties(${target} PROPERTIES CXX_EXTENSIONS OFF)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Werror -pedantic)
+endfunction()
+
+# libfloorloop_protocol_c.so: the codec behind a small extern "C" ABI (protocol/native.py).
+add_library(floorloop_protocol_c SHARED c_api.cpp)
+target_link_libraries(floorloop_protocol_c PRIVATE floorloop_protocol)
+set_target_properties(floorloop_protocol_c PROPERTIES
+  CXX_VISIBILITY_PRESET hidden  # only the FL_API functions are exported
+  VISIBILITY_INLINES_HIDDEN ON)
+floorloop_strict(floorloop_protocol_c)
+
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
 add_executable(protocol_primitives_test tests/test_primitives.cpp)
 target_link_libraries(protocol_primitives_test
   PRIVATE floorloop_protocol GTest::gtest_main)
-set_target_properties(protocol_primitives_test PROPERTIES CXX_EXTENSIONS OFF)
-target_compile_options(protocol_primitives_test
-  PRIVATE -Wall -Wextra -Werror -pedantic)
+floorloop_strict(protocol_primitives_test)
 gtest_discover_tests(protocol_primitives_test)
+
+# The shared vectors (protocol/vectors/*.json) as a C++ header, regenerated when they change.
+find_package(Python3 REQUIRED COMPONENTS Interpreter)
+set(VECTORS_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../vectors)
+set(VECTORS_HEADER ${CMAKE_CURRENT_BINARY_DIR}/generated/shared_vectors.hpp)
+add_custom_command(
+  OUTPUT ${VECTORS_HEADER}
+  COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/tests/vectors_to_cpp.py
+          ${VECTORS_DIR}/valid.json ${VECTORS_DIR}/invalid.json ${VECTORS_HEADER}
+  DEPENDS ${VECTORS_DIR}/valid.json ${VECTORS_DIR}/invalid.json tests/vectors_to_cpp.py
+  COMMENT "Converting the shared protocol vectors to C++"
+  VERBATIM)
+
+add_executable(protocol_codec_test tests/test_codec.cpp ${VECTORS_HEADER})
+target_include_directories(protocol_codec_test
+  PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
+target_link_libraries(protocol_codec_test
+  PRIVATE floorloop_protocol GTest::gtest_main)
+floorloop_strict(protocol_codec_test)
+gtest_discover_tests(protocol_codec_test)

@@ -1,72 +1,72 @@
-// Compile check for the ESP8266 toolchain (C headers only, no C++ library):
-// instantiates every protocol primitive behind an extern "C" entry point so
-// nothing is optimised away. Not linked into anything.
-//
-//   xtensa-lx106-elf-g++ -std=c++17 -Os -fno-exceptions -fno-rtti
-//     -mlongcalls -ffunction-sections -fdata-sections -Wall -Wextra -Werror
-//     -c protocol/cpp/xtensa_check.cpp -I protocol/cpp/include -o /tmp/x.o
+// The codec as the robot firmware uses it, for the ESP8266 cross-compile check (make cross-size):
+// a receive path (COBS deframer, frame decode with key and freshness, message reads) and a send
+// path (signed TELEMETRY, ACK, NACK), behind extern "C" entry points so nothing is optimised away.
+// Built with Debian's xtensa-lx106-elf-g++ (C headers only, no C++ library); not linked.
 
 #include "floorloop/protocol/cobs.hpp"
-#include "floorloop/protocol/crc16.hpp"
-#include "floorloop/protocol/hmac_sha256.hpp"
-#include "floorloop/protocol/sha256.hpp"
+#include "floorloop/protocol/codec.hpp"
 
 namespace fp = floorloop::protocol;
 
 namespace {
-// A static instance must be constant-initialised: no global constructor.
-fp::CobsDeframer<281> g_deframer;
+// Static instances must be constant-initialised: no global constructors on the chip.
+fp::CobsDeframer<fp::kMaxFrameSize> g_deframer;
+fp::FrameKey g_key;
+fp::ReplayWindow g_replay;
 }  // namespace
 
 extern "C" {
 
-uint16_t fl_check_crc(const uint8_t* data, size_t len) {
-  return fp::crc16(data, len);
+void fl_set_key(const uint8_t key[fp::kKeySize]) { g_key.init(key); }
+
+// Decodes one datagram; returns the error code and the twist or wheel speeds it carried.
+int fl_receive(const uint8_t* datagram, size_t len, float* left_rad_s, float* right_rad_s) {
+  fp::FrameView view;
+  const fp::Error error = fp::decode_frame(datagram, len, &g_key, &g_replay, &view);
+  if (error != fp::Error::kOk) return static_cast<int>(error);
+  fp::SetWheelSpeeds wheels;
+  fp::SetTwist twist;
+  if (fp::read_message(view, &wheels)) {
+    *left_rad_s = wheels.left_rad_s();
+    *right_rad_s = wheels.right_rad_s();
+  } else if (fp::read_message(view, &twist)) {
+    *left_rad_s = twist.linear_m_s();
+    *right_rad_s = twist.angular_rad_s();
+  }
+  return static_cast<int>(error);
 }
 
-uint16_t fl_check_crc_update(uint16_t crc, const uint8_t* data, size_t len) {
-  return fp::crc16_accumulate(fp::crc16_update(crc, data, len), 0x5A);
+// Feeds one serial byte; returns the decode result of a completed frame, or -1.
+int fl_receive_serial_byte(uint8_t byte, float* left_rad_s, float* right_rad_s) {
+  if (!g_deframer.push(byte)) return -1;
+  return fl_receive(g_deframer.frame(), g_deframer.frame_size(), left_rad_s, right_rad_s);
 }
 
-void fl_check_sha256(const uint8_t* data, size_t len, uint8_t* out) {
-  fp::Sha256 h;
-  h.init();
-  h.update(data, len);
-  h.finish(out);
+size_t fl_send_telemetry(float measured_left_rad_s, float measured_right_rad_s, uint16_t seq,
+                         uint64_t timestamp, uint8_t* out, size_t capacity) {
+  fp::Telemetry telemetry;
+  telemetry.set_measured_left_rad_s(measured_left_rad_s);
+  telemetry.set_measured_right_rad_s(measured_right_rad_s);
+  telemetry.set_battery_v(7.4f);
+  const fp::Signing signing{&g_key, 0, timestamp};
+  return fp::encode_frame(telemetry, 3, seq, &signing, out, capacity);
 }
 
-void fl_check_hmac(const uint8_t* key, size_t key_len, const uint8_t* data,
-                   size_t len, uint8_t* out) {
-  fp::HmacSha256 mac;
-  mac.init(key, key_len);
-  mac.update(data, len);
-  mac.finish(out);
-}
-
-bool fl_check_equal(const uint8_t* a, const uint8_t* b, size_t len) {
-  return fp::constant_time_equal(a, b, len);
-}
-
-size_t fl_check_cobs_encode(const uint8_t* in, size_t n, uint8_t* out,
-                            size_t out_cap) {
-  if (fp::cobs_max_encoded_size(n) > out_cap) return 0;
-  return fp::cobs_encode(in, n, out, out_cap);
-}
-
-int fl_check_cobs_decode(const uint8_t* in, size_t n, uint8_t* out,
-                         size_t out_cap, size_t* out_len) {
-  return static_cast<int>(fp::cobs_decode(in, n, out, out_cap, out_len));
-}
-
-// Feeds one byte; returns the decoded frame size when a frame completes,
-// otherwise -1.
-int fl_check_deframer_push(uint8_t byte, const uint8_t** frame,
-                           uint32_t* dropped) {
-  const bool done = g_deframer.push(byte);
-  *dropped = g_deframer.dropped();
-  if (!done) return -1;
-  *frame = g_deframer.frame();
-  return static_cast<int>(g_deframer.frame_size());
+size_t fl_send_reply(uint8_t msg_id, uint16_t acked_seq, uint8_t reason, uint16_t seq,
+                     uint64_t timestamp, uint8_t* out, size_t capacity) {
+  const fp::Signing signing{&g_key, 0, timestamp};
+  if (reason == 0) {
+    fp::Ack ack;
+    ack.acked_msg_id = msg_id;
+    ack.acked_seq = acked_seq;
+    return fp::encode_frame(ack, 3, seq, &signing, out, capacity);
+  }
+  fp::Nack nack;
+  nack.nacked_msg_id = msg_id;
+  nack.nacked_seq = acked_seq;
+  nack.reason = reason;
+  nack.detail = g_replay.floor();
+  return fp::encode_frame(nack, 3, seq, &signing, out, capacity);
 }
 
 }  // extern "C"

@@ -76,7 +76,7 @@ class ReplayWindow {
  public:
   static constexpr size_t kMaxLinks = 4;
 
-  explicit ReplayWindow(uint64_t floor = 0) : floor_(floor), count_(0) {}
+  constexpr explicit ReplayWindow(uint64_t floor = 0) : floor_(floor), count_(0) {}
 
   Error check(uint8_t link_id, uint64_t timestamp) const {
     if (timestamp <= floor_) return Error::kReplayed;
@@ -141,19 +141,21 @@ inline size_t finish_frame(uint8_t msg_id, uint8_t crc_extra, size_t payload_len
   size_t size = crc_end + kCrcSize;
   if (signing == nullptr) return size;
   out[size] = signing->link_id;
-  put_u48(out + size + 1, signing->timestamp & kTimestampMax);
+  put_u48(out + size + 1, signing->timestamp);  // callers keep it within 48 bits
   size += 1 + kTimestampSize;
   signing->key->tag(out, size, out + size);
   return size + kTagSize;
 }
 
-// Encodes one message into out. Returns the frame size, or 0 when capacity is too small or a
-// field is out of range (nothing a receiver would reject is ever sent).
+// Encodes one message into out. Returns the frame size, or 0 when capacity is too small for the
+// message's longest frame, a field is out of range or the timestamp exceeds 48 bits (nothing a
+// receiver would reject is ever sent).
 template <class Message>
 size_t encode_frame(const Message& msg, uint8_t robot_id, uint16_t seq, const Signing* signing,
                     uint8_t* out, size_t capacity) {
-  if (capacity < kHeaderSize + Message::kMaxSize + kCrcSize + kSignatureSize) return 0;
-  if (msg.check() != Error::kOk) return 0;
+  const size_t longest = kHeaderSize + Message::kMaxSize + kCrcSize + (signing ? kSignatureSize : 0);
+  if (capacity < longest || msg.check() != Error::kOk) return 0;
+  if (signing != nullptr && signing->timestamp > kTimestampMax) return 0;
   const size_t payload_len = msg.encode(out + kHeaderSize);
   return finish_frame(Message::kId, Message::kCrcExtra, payload_len, robot_id, seq, signing, out);
 }
@@ -163,6 +165,7 @@ size_t encode_frame(const Message& msg, uint8_t robot_id, uint16_t seq, const Si
 // freshness check). On kOk, view describes the frame and replay has accepted its timestamp.
 inline Error decode_frame(const uint8_t* buf, size_t len, const FrameKey* key, ReplayWindow* replay,
                           FrameView* view) {
+  *view = FrameView{};
   if (len == 0) return Error::kTruncated;
   if (buf[0] != kMagic) return Error::kBadMagic;
   if (len < kHeaderSize) return Error::kTruncated;
@@ -186,8 +189,6 @@ inline Error decode_frame(const uint8_t* buf, size_t len, const FrameKey* key, R
   view->robot_id = buf[7];
   view->msg_id = buf[8];
   view->is_signed = is_signed;
-  view->link_id = 0;
-  view->timestamp = 0;
   view->payload = buf + kHeaderSize;
   if (!is_signed) {
     if (info->auth_required) return Error::kAuthRequired;

@@ -185,9 +185,11 @@ struct Discover {
     if (n < capacity) values[n++] = static_cast<int64_t>(nonce);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 1) return false;
+    if (values[0] < 0LL || values[0] > 4294967295LL) return false;
     nonce = static_cast<uint32_t>(values[0]);
     return true;
   }
@@ -211,9 +213,9 @@ struct Identity {
   uint32_t boot_count = 0;
   uint32_t uptime_s_raw = 0;  // s * 1e3
 
-  float uptime_s() const { return static_cast<float>(uptime_s_raw) / 1000.0f; }
+  double uptime_s() const { return static_cast<double>(uptime_s_raw) / 1000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_uptime_s(float si) { uptime_s_raw = static_cast<uint32_t>(saturate_round(si * 1000.0f, 0, 4294967295ULL)); }
+  void set_uptime_s(double si) { uptime_s_raw = static_cast<uint32_t>(saturate_round(si * 1000.0, 0, 4294967295ULL)); }
   size_t encode(uint8_t* out) const {
     size_t at = 0;
     put_u32(out + at, nonce);
@@ -278,17 +280,27 @@ struct Identity {
     if (n < capacity) values[n++] = static_cast<int64_t>(uptime_s_raw);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 9) return false;
+    if (values[0] < 0LL || values[0] > 4294967295LL) return false;
     nonce = static_cast<uint32_t>(values[0]);
+    if (values[1] < 0LL || values[1] > 255LL) return false;
     robot_id = static_cast<uint8_t>(values[1]);
+    if (values[2] < 0LL || values[2] > 255LL) return false;
     firmware_major = static_cast<uint8_t>(values[2]);
+    if (values[3] < 0LL || values[3] > 255LL) return false;
     firmware_minor = static_cast<uint8_t>(values[3]);
+    if (values[4] < 0LL || values[4] > 255LL) return false;
     firmware_patch = static_cast<uint8_t>(values[4]);
+    if (values[5] < 0LL || values[5] > 255LL) return false;
     protocol_version = static_cast<uint8_t>(values[5]);
+    if (values[6] < 0LL || values[6] > 4294967295LL) return false;
     capabilities = static_cast<uint32_t>(values[6]);
+    if (values[7] < 0LL || values[7] > 4294967295LL) return false;
     boot_count = static_cast<uint32_t>(values[7]);
+    if (values[8] < 0LL || values[8] > 4294967295LL) return false;
     uptime_s_raw = static_cast<uint32_t>(values[8]);
     return true;
   }
@@ -305,9 +317,9 @@ struct Ping {
   uint32_t nonce = 0;
   uint64_t sent_time_s_raw = 0;  // s * 1e6
 
-  double sent_time_s() const { return static_cast<double>(sent_time_s_raw) / 1e6; }
+  double sent_time_s() const { return static_cast<double>(sent_time_s_raw) / 1000000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_sent_time_s(double si) { sent_time_s_raw = static_cast<uint64_t>(saturate_round(si * 1e6, 0, 9223372036854775807ULL)); }
+  void set_sent_time_s(double si) { sent_time_s_raw = static_cast<uint64_t>(saturate_round(si * 1000000.0, 0, 9223372036854775807ULL)); }
   size_t encode(uint8_t* out) const {
     size_t at = 0;
     put_u32(out + at, nonce);
@@ -336,9 +348,11 @@ struct Ping {
     if (n < capacity) values[n++] = static_cast<int64_t>(sent_time_s_raw);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 2) return false;
+    if (values[0] < 0LL || values[0] > 4294967295LL) return false;
     nonce = static_cast<uint32_t>(values[0]);
     sent_time_s_raw = static_cast<uint64_t>(values[1]);
     return true;
@@ -357,12 +371,12 @@ struct Pong {
   uint64_t sent_time_s_raw = 0;  // s * 1e6
   uint32_t uptime_s_raw = 0;  // s * 1e3
 
-  double sent_time_s() const { return static_cast<double>(sent_time_s_raw) / 1e6; }
+  double sent_time_s() const { return static_cast<double>(sent_time_s_raw) / 1000000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_sent_time_s(double si) { sent_time_s_raw = static_cast<uint64_t>(saturate_round(si * 1e6, 0, 9223372036854775807ULL)); }
-  float uptime_s() const { return static_cast<float>(uptime_s_raw) / 1000.0f; }
+  void set_sent_time_s(double si) { sent_time_s_raw = static_cast<uint64_t>(saturate_round(si * 1000000.0, 0, 9223372036854775807ULL)); }
+  double uptime_s() const { return static_cast<double>(uptime_s_raw) / 1000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_uptime_s(float si) { uptime_s_raw = static_cast<uint32_t>(saturate_round(si * 1000.0f, 0, 4294967295ULL)); }
+  void set_uptime_s(double si) { uptime_s_raw = static_cast<uint32_t>(saturate_round(si * 1000.0, 0, 4294967295ULL)); }
   size_t encode(uint8_t* out) const {
     size_t at = 0;
     put_u32(out + at, nonce);
@@ -396,11 +410,14 @@ struct Pong {
     if (n < capacity) values[n++] = static_cast<int64_t>(uptime_s_raw);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 3) return false;
+    if (values[0] < 0LL || values[0] > 4294967295LL) return false;
     nonce = static_cast<uint32_t>(values[0]);
     sent_time_s_raw = static_cast<uint64_t>(values[1]);
+    if (values[2] < 0LL || values[2] > 4294967295LL) return false;
     uptime_s_raw = static_cast<uint32_t>(values[2]);
     return true;
   }
@@ -463,11 +480,15 @@ struct SetWheelSpeeds {
     if (n < capacity) values[n++] = static_cast<int64_t>(lifetime_s_raw);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 3) return false;
+    if (values[0] < -2147483648LL || values[0] > 2147483647LL) return false;
     left_rad_s_raw = static_cast<int32_t>(values[0]);
+    if (values[1] < -2147483648LL || values[1] > 2147483647LL) return false;
     right_rad_s_raw = static_cast<int32_t>(values[1]);
+    if (values[2] < 0LL || values[2] > 65535LL) return false;
     lifetime_s_raw = static_cast<uint16_t>(values[2]);
     return true;
   }
@@ -530,11 +551,15 @@ struct SetTwist {
     if (n < capacity) values[n++] = static_cast<int64_t>(lifetime_s_raw);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 3) return false;
+    if (values[0] < -2147483648LL || values[0] > 2147483647LL) return false;
     linear_m_s_raw = static_cast<int32_t>(values[0]);
+    if (values[1] < -2147483648LL || values[1] > 2147483647LL) return false;
     angular_rad_s_raw = static_cast<int32_t>(values[1]);
+    if (values[2] < 0LL || values[2] > 65535LL) return false;
     lifetime_s_raw = static_cast<uint16_t>(values[2]);
     return true;
   }
@@ -624,9 +649,11 @@ struct GetParam {
     if (n < capacity) values[n++] = static_cast<int64_t>(param_id);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 1) return false;
+    if (values[0] < 0LL || values[0] > 65535LL) return false;
     param_id = static_cast<uint16_t>(values[0]);
     return true;
   }
@@ -679,11 +706,15 @@ struct SetParam {
     if (n < capacity) values[n++] = static_cast<int64_t>(persist);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 3) return false;
+    if (values[0] < 0LL || values[0] > 65535LL) return false;
     param_id = static_cast<uint16_t>(values[0]);
+    if (values[1] < 0LL || values[1] > 4294967295LL) return false;
     value = float_from_bits(static_cast<uint32_t>(values[1]));
+    if (values[2] < 0LL || values[2] > 255LL) return false;
     persist = static_cast<uint8_t>(values[2]);
     return true;
   }
@@ -736,11 +767,15 @@ struct ParamValue {
     if (n < capacity) values[n++] = static_cast<int64_t>(persisted);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 3) return false;
+    if (values[0] < 0LL || values[0] > 65535LL) return false;
     param_id = static_cast<uint16_t>(values[0]);
+    if (values[1] < 0LL || values[1] > 4294967295LL) return false;
     value = float_from_bits(static_cast<uint32_t>(values[1]));
+    if (values[2] < 0LL || values[2] > 255LL) return false;
     persisted = static_cast<uint8_t>(values[2]);
     return true;
   }
@@ -772,33 +807,33 @@ struct Telemetry {
   uint16_t fault_flags = 0;
   uint16_t last_command_age_s_raw = 0;  // s * 1e3
 
-  float uptime_s() const { return static_cast<float>(uptime_s_raw) / 1000.0f; }
+  double uptime_s() const { return static_cast<double>(uptime_s_raw) / 1000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_uptime_s(float si) { uptime_s_raw = static_cast<uint32_t>(saturate_round(si * 1000.0f, 0, 4294967295ULL)); }
-  float measured_left_rad_s() const { return static_cast<float>(measured_left_rad_s_raw) / 1000.0f; }
+  void set_uptime_s(double si) { uptime_s_raw = static_cast<uint32_t>(saturate_round(si * 1000.0, 0, 4294967295ULL)); }
+  double measured_left_rad_s() const { return static_cast<double>(measured_left_rad_s_raw) / 1000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_measured_left_rad_s(float si) { measured_left_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0f, (-2147483647LL - 1), 2147483647)); }
-  float measured_right_rad_s() const { return static_cast<float>(measured_right_rad_s_raw) / 1000.0f; }
+  void set_measured_left_rad_s(double si) { measured_left_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0, (-2147483647LL - 1), 2147483647)); }
+  double measured_right_rad_s() const { return static_cast<double>(measured_right_rad_s_raw) / 1000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_measured_right_rad_s(float si) { measured_right_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0f, (-2147483647LL - 1), 2147483647)); }
-  float commanded_left_rad_s() const { return static_cast<float>(commanded_left_rad_s_raw) / 1000.0f; }
+  void set_measured_right_rad_s(double si) { measured_right_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0, (-2147483647LL - 1), 2147483647)); }
+  double commanded_left_rad_s() const { return static_cast<double>(commanded_left_rad_s_raw) / 1000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_commanded_left_rad_s(float si) { commanded_left_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0f, (-2147483647LL - 1), 2147483647)); }
-  float commanded_right_rad_s() const { return static_cast<float>(commanded_right_rad_s_raw) / 1000.0f; }
+  void set_commanded_left_rad_s(double si) { commanded_left_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0, (-2147483647LL - 1), 2147483647)); }
+  double commanded_right_rad_s() const { return static_cast<double>(commanded_right_rad_s_raw) / 1000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_commanded_right_rad_s(float si) { commanded_right_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0f, (-2147483647LL - 1), 2147483647)); }
+  void set_commanded_right_rad_s(double si) { commanded_right_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0, (-2147483647LL - 1), 2147483647)); }
   float duty_left() const { return static_cast<float>(duty_left_raw) / 10000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
   void set_duty_left(float si) { duty_left_raw = static_cast<int16_t>(saturate_round(si * 10000.0f, -10000, 10000)); }
   float duty_right() const { return static_cast<float>(duty_right_raw) / 10000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
   void set_duty_right(float si) { duty_right_raw = static_cast<int16_t>(saturate_round(si * 10000.0f, -10000, 10000)); }
-  float pose_x_m() const { return static_cast<float>(pose_x_m_raw) / 10000.0f; }
+  double pose_x_m() const { return static_cast<double>(pose_x_m_raw) / 10000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_pose_x_m(float si) { pose_x_m_raw = static_cast<int32_t>(saturate_round(si * 10000.0f, (-2147483647LL - 1), 2147483647)); }
-  float pose_y_m() const { return static_cast<float>(pose_y_m_raw) / 10000.0f; }
+  void set_pose_x_m(double si) { pose_x_m_raw = static_cast<int32_t>(saturate_round(si * 10000.0, (-2147483647LL - 1), 2147483647)); }
+  double pose_y_m() const { return static_cast<double>(pose_y_m_raw) / 10000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_pose_y_m(float si) { pose_y_m_raw = static_cast<int32_t>(saturate_round(si * 10000.0f, (-2147483647LL - 1), 2147483647)); }
+  void set_pose_y_m(double si) { pose_y_m_raw = static_cast<int32_t>(saturate_round(si * 10000.0, (-2147483647LL - 1), 2147483647)); }
   float heading_rad() const { return static_cast<float>(heading_rad_raw) / 10000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
   void set_heading_rad(float si) { heading_rad_raw = static_cast<int16_t>(saturate_round(si * 10000.0f, -31416, 31416)); }
@@ -915,25 +950,43 @@ struct Telemetry {
     if (n < capacity) values[n++] = static_cast<int64_t>(last_command_age_s_raw);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 17) return false;
+    if (values[0] < 0LL || values[0] > 4294967295LL) return false;
     uptime_s_raw = static_cast<uint32_t>(values[0]);
+    if (values[1] < -2147483648LL || values[1] > 2147483647LL) return false;
     encoder_left = static_cast<int32_t>(values[1]);
+    if (values[2] < -2147483648LL || values[2] > 2147483647LL) return false;
     encoder_right = static_cast<int32_t>(values[2]);
+    if (values[3] < -2147483648LL || values[3] > 2147483647LL) return false;
     measured_left_rad_s_raw = static_cast<int32_t>(values[3]);
+    if (values[4] < -2147483648LL || values[4] > 2147483647LL) return false;
     measured_right_rad_s_raw = static_cast<int32_t>(values[4]);
+    if (values[5] < -2147483648LL || values[5] > 2147483647LL) return false;
     commanded_left_rad_s_raw = static_cast<int32_t>(values[5]);
+    if (values[6] < -2147483648LL || values[6] > 2147483647LL) return false;
     commanded_right_rad_s_raw = static_cast<int32_t>(values[6]);
+    if (values[7] < -32768LL || values[7] > 32767LL) return false;
     duty_left_raw = static_cast<int16_t>(values[7]);
+    if (values[8] < -32768LL || values[8] > 32767LL) return false;
     duty_right_raw = static_cast<int16_t>(values[8]);
+    if (values[9] < -2147483648LL || values[9] > 2147483647LL) return false;
     pose_x_m_raw = static_cast<int32_t>(values[9]);
+    if (values[10] < -2147483648LL || values[10] > 2147483647LL) return false;
     pose_y_m_raw = static_cast<int32_t>(values[10]);
+    if (values[11] < -32768LL || values[11] > 32767LL) return false;
     heading_rad_raw = static_cast<int16_t>(values[11]);
+    if (values[12] < 0LL || values[12] > 65535LL) return false;
     battery_v_raw = static_cast<uint16_t>(values[12]);
+    if (values[13] < -128LL || values[13] > 127LL) return false;
     rssi_dbm = static_cast<int8_t>(values[13]);
+    if (values[14] < 0LL || values[14] > 255LL) return false;
     state = static_cast<uint8_t>(values[14]);
+    if (values[15] < 0LL || values[15] > 65535LL) return false;
     fault_flags = static_cast<uint16_t>(values[15]);
+    if (values[16] < 0LL || values[16] > 65535LL) return false;
     last_command_age_s_raw = static_cast<uint16_t>(values[16]);
     return true;
   }
@@ -978,10 +1031,13 @@ struct Ack {
     if (n < capacity) values[n++] = static_cast<int64_t>(acked_seq);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 2) return false;
+    if (values[0] < 0LL || values[0] > 255LL) return false;
     acked_msg_id = static_cast<uint8_t>(values[0]);
+    if (values[1] < 0LL || values[1] > 65535LL) return false;
     acked_seq = static_cast<uint16_t>(values[1]);
     return true;
   }
@@ -1038,11 +1094,15 @@ struct Nack {
     if (n < capacity) values[n++] = static_cast<int64_t>(detail);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count != 4) return false;
+    if (values[0] < 0LL || values[0] > 255LL) return false;
     nacked_msg_id = static_cast<uint8_t>(values[0]);
+    if (values[1] < 0LL || values[1] > 65535LL) return false;
     nacked_seq = static_cast<uint16_t>(values[1]);
+    if (values[2] < 0LL || values[2] > 255LL) return false;
     reason = static_cast<uint8_t>(values[2]);
     detail = static_cast<uint64_t>(values[3]);
     return true;
@@ -1091,12 +1151,17 @@ struct Log {
     for (uint8_t i = 0; i < text_len && n < capacity; ++i) values[n++] = static_cast<uint8_t>(text[i]);
     return n;
   }
-  // The inverse of to_values; false when count does not fit the message. Ranges are not checked.
+  // The inverse of to_values; false when count or a value does not fit the message's types.
+  // The table's ranges are checked by check(), not here.
   bool from_values(const int64_t* values, size_t count) {
     if (count < 1 || count > 201) return false;
+    if (values[0] < 0LL || values[0] > 255LL) return false;
     level = static_cast<uint8_t>(values[0]);
     text_len = static_cast<uint8_t>(count - 1);
-    for (uint8_t i = 0; i < text_len; ++i) text[i] = static_cast<char>(values[1 + i]);
+    for (uint8_t i = 0; i < text_len; ++i) {
+      if (values[1 + i] < 0 || values[1 + i] > 255) return false;
+      text[i] = static_cast<char>(values[1 + i]);
+    }
     return true;
   }
 };
@@ -1183,8 +1248,8 @@ inline size_t payload_to_values(uint8_t id, const uint8_t* payload, size_t len, 
   return 0;
 }
 
-// Encodes a payload from wire values (see from_values); 0 when they do not fit or are out of range.
-// out needs room for the message's kMaxSize bytes.
+// Encodes a payload from wire values (see from_values) and returns its size; *error says whether
+// it worked (a size of 0 is also the valid size of an empty payload). out needs kMaxSize bytes.
 inline size_t payload_from_values(uint8_t id, const int64_t* values, size_t count, uint8_t* out, Error* error) {
   *error = Error::kOk;
   switch (id) {
