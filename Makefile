@@ -57,7 +57,7 @@ demo: build
 	$(PY) -m floorloop.tools.cli demo
 
 bench: build
-	$(PY) -m floorloop.tools.bench
+	$(PY) -m floorloop.tools.cli bench
 
 clean:
 	rm -rf $(BUILD)

@@ -1,23 +1,19 @@
-"""CRC-16/MCRF4XX, the frame checksum (SPEC.md, "CRC")."""
+"""CRC-16/MCRF4XX, the frame checksum (SPEC.md 2): reflected poly 0x8408, init 0xFFFF, no final xor.
+
+MCRF4XX is the bit-reflected twin of CRC-16/XMODEM, which the standard library computes in C
+(binascii.crc_hqx): reflect every input byte, run XMODEM from the reflected state, reflect the
+result. That is about 50 times faster than a byte loop in Python.
+"""
+import binascii
 
 CRC_INIT = 0xFFFF
+_REFLECT8 = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
 
 
-def _make_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
-        table.append(crc)
-    return tuple(table)
-
-
-_TABLE = _make_table()
+def _reflect16(value: int) -> int:
+    return (_REFLECT8[value & 0xFF] << 8) | _REFLECT8[value >> 8]
 
 
 def crc16(data: bytes, crc: int = CRC_INIT) -> int:
-    """CRC-16/MCRF4XX (reflected poly 0x8408, init 0xFFFF, no final xor) of data, continuing from crc."""
-    for byte in data:
-        crc = (crc >> 8) ^ _TABLE[(crc ^ byte) & 0xFF]
-    return crc
+    """CRC-16/MCRF4XX of data, continuing from crc."""
+    return _reflect16(binascii.crc_hqx(bytes(data).translate(_REFLECT8), _reflect16(crc)))

@@ -6,6 +6,7 @@ import hmac
 import struct
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 from .crc import crc16
 from .errors import ProtocolError
@@ -51,9 +52,17 @@ def _check_key(key: bytes) -> None:
         raise ValueError(f"keys are {KEY_SIZE} bytes, not {len(key)}")
 
 
+@lru_cache(maxsize=256)
+def _keyed_mac(key: bytes) -> hmac.HMAC:
+    """HMAC-SHA256 with the key's pads already hashed; copied per frame (two SHA-256 blocks saved)."""
+    return hmac.new(key, digestmod=hashlib.sha256)
+
+
 def compute_tag(key: bytes, signed_part: bytes) -> bytes:
     """The first 8 bytes of HMAC-SHA256 over the frame from magic to the end of the timestamp."""
-    return hmac.new(key, signed_part, hashlib.sha256).digest()[:TAG_SIZE]
+    mac = _keyed_mac(bytes(key)).copy()
+    mac.update(signed_part)
+    return mac.digest()[:TAG_SIZE]
 
 
 def encode_frame(message: Message, *, robot_id: int, seq: int, key: bytes | None = None,

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import astuple
 from functools import cache
 from typing import ClassVar, NamedTuple
 
@@ -24,7 +23,7 @@ class FieldSpec(NamedTuple):
 
 
 def _round_half_away(value: float) -> int:
-    return int(math.copysign(math.floor(abs(value) + 0.5), value))
+    return int(value + 0.5) if value >= 0 else -int(0.5 - value)
 
 
 def _out_of_range(cls: type[Message], field: FieldSpec, value: object) -> ProtocolError:
@@ -63,7 +62,8 @@ class Message:
     def wire_values(self) -> list:
         """The raw wire value of each field (ints, and bytes for a char tail); checks every range."""
         raw = []
-        for field, value in zip(self.FIELDS, astuple(self)):
+        for field in self.FIELDS:
+            value = getattr(self, field.name)
             if field.type == "char":
                 data = value.encode("ascii", "replace") if isinstance(value, str) else bytes(value)
                 if len(data) > field.raw_max or any(b < 0x20 or b > 0x7E for b in data):

@@ -12,10 +12,10 @@ def field_values(spec):
         return PRINTABLE.filter(lambda t: len(t) <= spec.raw_max)
     if spec.type == "f32":
         return st.floats(width=32, allow_nan=False, allow_infinity=False)
-    raw = st.integers(spec.raw_min, spec.raw_max)
-    if spec.scale_exp:
+    if spec.scale_exp:  # SI floats convert back to the same step exactly below 2^50 steps
+        raw = st.integers(max(spec.raw_min, -(1 << 50)), min(spec.raw_max, 1 << 50))
         return raw.map(lambda r: r / 10 ** -spec.scale_exp)
-    return raw
+    return st.integers(spec.raw_min, spec.raw_max)
 
 
 @st.composite
