@@ -116,7 +116,7 @@ PARAMS: dict[ParamId, ParamSpec] = {
     ParamId.PID_KP: ParamSpec(ParamId.PID_KP, 'pid_kp', '1/(rad/s)', 0.0, 1.0, 0.02, 'Proportional gain: PWM duty per rad/s of wheel speed error.'),
     ParamId.PID_KI: ParamSpec(ParamId.PID_KI, 'pid_ki', '1/rad', 0.0, 10.0, 0.3, 'Integral gain: duty per rad of accumulated error.'),
     ParamId.PID_KD: ParamSpec(ParamId.PID_KD, 'pid_kd', 's/rad', 0.0, 0.1, 0.0, 'Derivative gain, on the measurement (not the error).'),
-    ParamId.PID_FEEDFORWARD: ParamSpec(ParamId.PID_FEEDFORWARD, 'pid_feedforward', '1/(rad/s)', 0.0, 1.0, 0.032, 'Duty per rad/s of setpoint.'),
+    ParamId.PID_FEEDFORWARD: ParamSpec(ParamId.PID_FEEDFORWARD, 'pid_feedforward', '1/(rad/s)', 0.0, 1.0, 0.03, 'Duty per rad/s of setpoint, on top of the deadband duty: (1 - deadband) / no-load speed.'),
     ParamId.PID_DERIVATIVE_FILTER_S: ParamSpec(ParamId.PID_DERIVATIVE_FILTER_S, 'pid_derivative_filter_s', 's', 0.0, 1.0, 0.01, 'Time constant of the first-order filter on the derivative term.'),
     ParamId.MOTOR_DEADBAND_DUTY: ParamSpec(ParamId.MOTOR_DEADBAND_DUTY, 'motor_deadband_duty', '1', 0.0, 0.5, 0.08, 'Duty added in the direction of motion so small commands overcome stiction.'),
     ParamId.MAX_WHEEL_SPEED_RAD_S: ParamSpec(ParamId.MAX_WHEEL_SPEED_RAD_S, 'max_wheel_speed_rad_s', 'rad/s', 0.0, 100.0, 25.0, 'Wheel speed limit; twists are scaled down to keep their curvature.'),

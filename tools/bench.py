@@ -63,7 +63,7 @@ def pymavlink_baseline(iterations: int) -> None:
         raise RuntimeError(f"pymavlink accepted {received} of {iterations} signed frames")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     frame_size = len(encode_frame(sample_telemetry(), robot_id=3, seq=0, key=KEY, timestamp=1))
     native = NativeCodec()
     baseline = best_rate(pymavlink_baseline, 5000)
@@ -74,6 +74,7 @@ def main() -> None:
     print(f"  {'pymavlink 2 (baseline)':24s} {baseline:12,.0f} /s   1.00x")
     print(f"  {'floorloop Python codec':24s} {python:12,.0f} /s   {python / baseline:.2f}x")
     print(f"  {'floorloop C++ codec':24s} {cpp:12,.0f} /s   {cpp / baseline:.2f}x")
+    return 0
 
 
 if __name__ == "__main__":

@@ -2,24 +2,31 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+
+# name -> (module with a main(argv) -> int, one-line help)
+COMMANDS = {
+    "demo": ("floorloop.tools.protocol_demo", "the smoke demo: the protocol round trip against the C++ codec over UDP"),
+    "bench": ("floorloop.tools.bench", "the benchmarks, as ratios against baselines measured in the same run"),
+    "provision": ("floorloop.tools.provision", "configure a robot over its serial console and check it"),
+    "flash": ("floorloop.tools.flash", "build the robot firmware and upload it over USB serial"),
+    "fuzz": ("floorloop.tools.live_fuzz", "fuzz a live robot over UDP, with a liveness probe after each batch"),
+}
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="floorloop", description="Robot cells: firmware, host stack, emulator.")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
-    commands.add_parser("demo", help="the smoke demo: the protocol round trip against the C++ codec over UDP")
-    commands.add_parser("bench", help="the benchmarks, as ratios against baselines measured in the same run")
-    args = parser.parse_args(argv)
-    if args.command == "demo":
-        from .protocol_demo import main as demo
-        return demo()
-    if args.command == "bench":
-        from .bench import main as bench
-        bench()
+    for name, (_, help_text) in COMMANDS.items():
+        commands.add_parser(name, help=help_text, add_help=False)
+    args, rest = parser.parse_known_args(argv[:1])
+    if args.command is None:
+        parser.print_help()
         return 0
-    parser.print_help()
-    return 0
+    module = importlib.import_module(COMMANDS[args.command][0])
+    return module.main(argv[1:])
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ def serve_robot(sock: socket.socket, codec: NativeCodec, stop: threading.Event, 
         timestamp += 1
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     codec = NativeCodec()
     robot_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     robot_sock.bind(("127.0.0.1", 0))

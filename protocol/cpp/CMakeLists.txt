@@ -43,10 +43,14 @@ add_custom_command(
   COMMENT "Converting the shared protocol vectors to C++"
   VERBATIM)
 
-add_executable(protocol_codec_test tests/test_codec.cpp ${VECTORS_HEADER})
-target_include_directories(protocol_codec_test
-  PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
+# Tests elsewhere (the firmware's command handler) link this to include shared_vectors.hpp.
+add_custom_target(floorloop_protocol_vectors_header DEPENDS ${VECTORS_HEADER})
+add_library(floorloop_protocol_vectors INTERFACE)
+target_include_directories(floorloop_protocol_vectors INTERFACE ${CMAKE_CURRENT_BINARY_DIR}/generated)
+add_dependencies(floorloop_protocol_vectors floorloop_protocol_vectors_header)
+
+add_executable(protocol_codec_test tests/test_codec.cpp)
 target_link_libraries(protocol_codec_test
-  PRIVATE floorloop_protocol GTest::gtest_main)
+  PRIVATE floorloop_protocol floorloop_protocol_vectors GTest::gtest_main)
 floorloop_strict(protocol_codec_test)
 gtest_discover_tests(protocol_codec_test)

@@ -128,7 +128,7 @@ inline constexpr ParamInfo kParams[] = {
   {ParamId::kPidKp, "pid_kp", "1/(rad/s)", 0.0f, 1.0f, 0.02f},
   {ParamId::kPidKi, "pid_ki", "1/rad", 0.0f, 10.0f, 0.3f},
   {ParamId::kPidKd, "pid_kd", "s/rad", 0.0f, 0.1f, 0.0f},
-  {ParamId::kPidFeedforward, "pid_feedforward", "1/(rad/s)", 0.0f, 1.0f, 0.032f},
+  {ParamId::kPidFeedforward, "pid_feedforward", "1/(rad/s)", 0.0f, 1.0f, 0.03f},
   {ParamId::kPidDerivativeFilterS, "pid_derivative_filter_s", "s", 0.0f, 1.0f, 0.01f},
   {ParamId::kMotorDeadbandDuty, "motor_deadband_duty", "1", 0.0f, 0.5f, 0.08f},
   {ParamId::kMaxWheelSpeedRadS, "max_wheel_speed_rad_s", "rad/s", 0.0f, 100.0f, 25.0f},
@@ -437,13 +437,13 @@ struct SetWheelSpeeds {
 
   float left_rad_s() const { return static_cast<float>(left_rad_s_raw) / 1000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_left_rad_s(float si) { left_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0f, -100000, 100000)); }
+  void set_left_rad_s(float si) { left_rad_s_raw = static_cast<int32_t>(saturate_round_f(si * 1000.0f, -100000, 100000)); }
   float right_rad_s() const { return static_cast<float>(right_rad_s_raw) / 1000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_right_rad_s(float si) { right_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0f, -100000, 100000)); }
+  void set_right_rad_s(float si) { right_rad_s_raw = static_cast<int32_t>(saturate_round_f(si * 1000.0f, -100000, 100000)); }
   float lifetime_s() const { return static_cast<float>(lifetime_s_raw) / 1000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_lifetime_s(float si) { lifetime_s_raw = static_cast<uint16_t>(saturate_round(si * 1000.0f, 1, 10000)); }
+  void set_lifetime_s(float si) { lifetime_s_raw = static_cast<uint16_t>(saturate_round_f(si * 1000.0f, 1, 10000)); }
   size_t encode(uint8_t* out) const {
     size_t at = 0;
     put_i32(out + at, left_rad_s_raw);
@@ -508,13 +508,13 @@ struct SetTwist {
 
   float linear_m_s() const { return static_cast<float>(linear_m_s_raw) / 10000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_linear_m_s(float si) { linear_m_s_raw = static_cast<int32_t>(saturate_round(si * 10000.0f, -50000, 50000)); }
+  void set_linear_m_s(float si) { linear_m_s_raw = static_cast<int32_t>(saturate_round_f(si * 10000.0f, -50000, 50000)); }
   float angular_rad_s() const { return static_cast<float>(angular_rad_s_raw) / 10000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_angular_rad_s(float si) { angular_rad_s_raw = static_cast<int32_t>(saturate_round(si * 10000.0f, -500000, 500000)); }
+  void set_angular_rad_s(float si) { angular_rad_s_raw = static_cast<int32_t>(saturate_round_f(si * 10000.0f, -500000, 500000)); }
   float lifetime_s() const { return static_cast<float>(lifetime_s_raw) / 1000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_lifetime_s(float si) { lifetime_s_raw = static_cast<uint16_t>(saturate_round(si * 1000.0f, 1, 10000)); }
+  void set_lifetime_s(float si) { lifetime_s_raw = static_cast<uint16_t>(saturate_round_f(si * 1000.0f, 1, 10000)); }
   size_t encode(uint8_t* out) const {
     size_t at = 0;
     put_i32(out + at, linear_m_s_raw);
@@ -824,10 +824,10 @@ struct Telemetry {
   void set_commanded_right_rad_s(double si) { commanded_right_rad_s_raw = static_cast<int32_t>(saturate_round(si * 1000.0, (-2147483647LL - 1), 2147483647)); }
   float duty_left() const { return static_cast<float>(duty_left_raw) / 10000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_duty_left(float si) { duty_left_raw = static_cast<int16_t>(saturate_round(si * 10000.0f, -10000, 10000)); }
+  void set_duty_left(float si) { duty_left_raw = static_cast<int16_t>(saturate_round_f(si * 10000.0f, -10000, 10000)); }
   float duty_right() const { return static_cast<float>(duty_right_raw) / 10000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_duty_right(float si) { duty_right_raw = static_cast<int16_t>(saturate_round(si * 10000.0f, -10000, 10000)); }
+  void set_duty_right(float si) { duty_right_raw = static_cast<int16_t>(saturate_round_f(si * 10000.0f, -10000, 10000)); }
   double pose_x_m() const { return static_cast<double>(pose_x_m_raw) / 10000.0; }
   // Rounds to the nearest wire step and saturates to the field's range.
   void set_pose_x_m(double si) { pose_x_m_raw = static_cast<int32_t>(saturate_round(si * 10000.0, (-2147483647LL - 1), 2147483647)); }
@@ -836,13 +836,13 @@ struct Telemetry {
   void set_pose_y_m(double si) { pose_y_m_raw = static_cast<int32_t>(saturate_round(si * 10000.0, (-2147483647LL - 1), 2147483647)); }
   float heading_rad() const { return static_cast<float>(heading_rad_raw) / 10000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_heading_rad(float si) { heading_rad_raw = static_cast<int16_t>(saturate_round(si * 10000.0f, -31416, 31416)); }
+  void set_heading_rad(float si) { heading_rad_raw = static_cast<int16_t>(saturate_round_f(si * 10000.0f, -31416, 31416)); }
   float battery_v() const { return static_cast<float>(battery_v_raw) / 1000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_battery_v(float si) { battery_v_raw = static_cast<uint16_t>(saturate_round(si * 1000.0f, 0, 65535)); }
+  void set_battery_v(float si) { battery_v_raw = static_cast<uint16_t>(saturate_round_f(si * 1000.0f, 0, 65535)); }
   float last_command_age_s() const { return static_cast<float>(last_command_age_s_raw) / 1000.0f; }
   // Rounds to the nearest wire step and saturates to the field's range.
-  void set_last_command_age_s(float si) { last_command_age_s_raw = static_cast<uint16_t>(saturate_round(si * 1000.0f, 0, 65535)); }
+  void set_last_command_age_s(float si) { last_command_age_s_raw = static_cast<uint16_t>(saturate_round_f(si * 1000.0f, 0, 65535)); }
   size_t encode(uint8_t* out) const {
     size_t at = 0;
     put_u32(out + at, uptime_s_raw);

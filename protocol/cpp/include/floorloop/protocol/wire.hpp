@@ -71,6 +71,14 @@ inline int64_t saturate_round(double v, int64_t lo, int64_t hi) {
   return static_cast<int64_t>(v < 0 ? v - 0.5 : v + 0.5);
 }
 
+// The same in float, for fields whose range fits float's 24-bit mantissa: no soft-double on the chip.
+inline int32_t saturate_round_f(float v, int32_t lo, int32_t hi) {
+  if (!(v == v)) v = 0.0f;
+  if (v <= static_cast<float>(lo)) return lo;
+  if (v >= static_cast<float>(hi)) return hi;
+  return static_cast<int32_t>(v < 0.0f ? v - 0.5f : v + 0.5f);
+}
+
 inline bool is_printable_ascii(const char* text, size_t len) {
   for (size_t i = 0; i < len; ++i) {
     const unsigned char c = static_cast<unsigned char>(text[i]);

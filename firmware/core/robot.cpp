@@ -1,0 +1,384 @@
+#include "core/robot.hpp"
+
+#include "core/control_math.hpp"
+
+namespace floorloop {
+namespace firmware {
+
+namespace {
+
+using proto::Error;
+using proto::ParamId;
+
+constexpr float kNacksPerSecond = 20.0f;
+constexpr float kLowBatteryHoldS = 0.5f;      // below cut-off this long before motion is cut
+constexpr float kLowBatteryHysteresisV = 0.2f;
+constexpr uint64_t kUsPerS = 1000000;
+
+uint64_t seconds_to_us(float s) { return static_cast<uint64_t>(s * 1e6f); }
+
+// Errors of SPEC.md 5 steps 10-13: the header and CRC were intact, so the sender can be answered.
+bool answerable(Error e) {
+  return e == Error::kAuthRequired || e == Error::kNoKey || e == Error::kBadTag || e == Error::kReplayed ||
+         e == Error::kLinkTableFull || e == Error::kOutOfRange;
+}
+
+}  // namespace
+
+void Robot::boot() {
+  uint8_t blob[kConfigBlobSize];
+  const size_t len = hal_.storage_read(blob, sizeof blob);
+  Config loaded = default_config();
+  const ConfigStatus status = deserialize_config(blob, len, &loaded);
+  set_fault(proto::fault::kConfigDefaults, status != ConfigStatus::kLoaded);
+  if (status == ConfigStatus::kCorrupt) hal_.log("config: stored blob corrupt, using defaults");
+  if (status == ConfigStatus::kOtherVersion) hal_.log("config: stored blob of another version, using defaults");
+  loaded.boot_count += 1;
+  active_ = loaded;
+  stored_ = loaded;
+  // A corrupt blob cannot say which timestamps were accepted; the marks read as 0 then, which is
+  // why the host's timestamps (10 us since 2025) are far above anything a robot reserves.
+  replay_ = proto::ReplayWindow(loaded.rx_replay_mark);
+  tx_counter_ = loaded.tx_counter_mark;
+  persist(stored_);  // the boot count, before anything else happens
+  apply_config();
+  boot_us_ = hal_.now_us();
+  last_control_us_ = boot_us_;
+  last_telemetry_us_ = boot_us_;
+  last_step_us_ = boot_us_;
+  nack_tokens_ = kNacksPerSecond;
+  int32_t left = 0, right = 0;
+  hal_.read_encoders(&left, &right);
+  left_.last_count = left;
+  right_.last_count = right;
+  left_.speed.reset(left, boot_us_);
+  right_.speed.reset(right, boot_us_);
+  left_.pid.reset(0.0f);
+  right_.pid.reset(0.0f);
+  odometry_.reset(Pose2D{0.0f, 0.0f, 0.0f});
+  hal_.set_motor_duty(0.0f, 0.0f);
+}
+
+void Robot::apply_config() {
+  if (active_.has_key) key_.init(active_.key);
+  set_fault(proto::fault::kNoKey, !active_.has_key);
+  const PidGains gains{param(ParamId::kPidKp), param(ParamId::kPidKi), param(ParamId::kPidKd),
+                       param(ParamId::kPidFeedforward), param(ParamId::kPidDerivativeFilterS),
+                       param(ParamId::kMotorDeadbandDuty), param(ParamId::kPidOutputLimitDuty)};
+  left_.pid.configure(gains);
+  right_.pid.configure(gains);
+  left_.speed.configure(param(ParamId::kEncoderCountsPerRev));
+  right_.speed.configure(param(ParamId::kEncoderCountsPerRev));
+  geometry_ = DriveGeometry{param(ParamId::kWheelRadiusM), param(ParamId::kWheelbaseM)};
+}
+
+bool Robot::save_config() {
+  stored_ = active_;
+  const bool ok = persist(stored_);
+  apply_config();
+  return ok;
+}
+
+bool Robot::persist(const Config& stored) {
+  uint8_t blob[kConfigBlobSize];
+  const bool ok = hal_.storage_write(blob, serialize_config(stored, blob, sizeof blob));
+  set_fault(proto::fault::kStorageError, !ok);
+  return ok;
+}
+
+// SPEC.md 4: before acting on a timestamp above the stored mark, move the mark a reserve ahead.
+bool Robot::keep_rx_mark_ahead(uint64_t timestamp) {
+  if (timestamp <= stored_.rx_replay_mark) return true;
+  stored_.rx_replay_mark = timestamp + proto::kReplayReserve;
+  active_.rx_replay_mark = stored_.rx_replay_mark;
+  return persist(stored_);
+}
+
+// ------------------------------------------------------------------------------------ receiving
+
+void Robot::handle_packet(const uint8_t* data, size_t len, const PeerAddress& from) {
+  proto::FrameView view;
+  const Error error = proto::decode_frame(data, len, active_.has_key ? &key_ : nullptr, &replay_, &view);
+  // Frames for other robots are dropped silently; broadcast is for DISCOVER only.
+  const bool for_us = view.robot_id == active_.robot_id ||
+                      (view.robot_id == proto::kBroadcastRobotId && view.msg_id == proto::Discover::kId);
+  if (error != Error::kOk) {
+    if (answerable(error) && for_us) {
+      reply_nack(view, error, from, error == Error::kReplayed ? replay_.newest() : 0);
+    }
+    return;
+  }
+  if (!for_us) return;
+  if (view.is_signed) {
+    if (!keep_rx_mark_ahead(view.timestamp)) {
+      reply_nack(view, Error::kStorageFailed, from, 0);
+      return;
+    }
+    last_command_us_ = hal_.now_us();
+    heard_host_ = true;
+    telemetry_peer_ = from;
+  }
+  dispatch(view, from);
+}
+
+void Robot::dispatch(const proto::FrameView& view, const PeerAddress& from) {
+  switch (view.msg_id) {
+    case proto::Discover::kId: {
+      proto::Discover discover;
+      proto::read_message(view, &discover);
+      proto::Identity identity;
+      identity.nonce = discover.nonce;
+      identity.robot_id = active_.robot_id;
+      identity.firmware_major = kFirmwareMajor;
+      identity.firmware_minor = kFirmwareMinor;
+      identity.firmware_patch = kFirmwarePatch;
+      identity.protocol_version = proto::kProtocolVersion;
+      identity.capabilities = kCapabilities;
+      identity.boot_count = active_.boot_count;
+      identity.set_uptime_s(static_cast<double>(hal_.now_us() - boot_us_) * 1e-6);
+      send(identity, from, active_.has_key);
+      return;
+    }
+    case proto::Ping::kId: {
+      proto::Ping ping;
+      proto::read_message(view, &ping);
+      proto::Pong pong;
+      pong.nonce = ping.nonce;
+      pong.sent_time_s_raw = ping.sent_time_s_raw;
+      pong.set_uptime_s(static_cast<double>(hal_.now_us() - boot_us_) * 1e-6);
+      send(pong, from, view.is_signed);
+      return;
+    }
+    case proto::SetWheelSpeeds::kId: {
+      proto::SetWheelSpeeds wheels;
+      proto::read_message(view, &wheels);
+      const WheelSpeeds target = limit_wheel_speeds(WheelSpeeds{wheels.left_rad_s(), wheels.right_rad_s()},
+                                                    param(ParamId::kMaxWheelSpeedRadS));
+      start_motion(target, wheels.lifetime_s(), view, from);
+      return;
+    }
+    case proto::SetTwist::kId: {
+      proto::SetTwist twist;
+      proto::read_message(view, &twist);
+      const WheelSpeeds target = twist_to_wheel_speeds(Twist{twist.linear_m_s(), twist.angular_rad_s()},
+                                                       geometry_, param(ParamId::kMaxWheelSpeedRadS));
+      start_motion(target, twist.lifetime_s(), view, from);
+      return;
+    }
+    case proto::Stop::kId:
+      motion_active_ = false;
+      reply_ack(view, from);
+      return;
+    case proto::Estop::kId:
+      estop_latched_ = true;
+      motion_active_ = false;
+      reply_ack(view, from);
+      return;
+    case proto::ClearEstop::kId:
+      estop_latched_ = false;
+      reply_ack(view, from);
+      return;
+    case proto::GetParam::kId: {
+      proto::GetParam get;
+      proto::read_message(view, &get);
+      if (proto::find_param(get.param_id) == nullptr) {
+        reply_nack(view, Error::kUnknownParam, from, 0);
+        return;
+      }
+      reply_param(get.param_id, from);
+      return;
+    }
+    case proto::SetParam::kId: {
+      proto::SetParam set;
+      proto::read_message(view, &set);
+      const Error error = active_.set_param(set.param_id, set.value);
+      if (error != Error::kOk) {
+        reply_nack(view, error, from, 0);
+        return;
+      }
+      apply_config();
+      if (set.persist != 0 && !save_config()) {
+        reply_nack(view, Error::kStorageFailed, from, 0);
+        return;
+      }
+      reply_param(set.param_id, from);
+      return;
+    }
+    default:
+      reply_nack(view, Error::kWrongDirection, from, 0);  // a robot-to-host message sent to a robot
+  }
+}
+
+void Robot::start_motion(const WheelSpeeds& target, float lifetime_s, const proto::FrameView& view,
+                         const PeerAddress& from) {
+  if (estop_latched_) {
+    reply_nack(view, Error::kEstopLatched, from, 0);
+    return;
+  }
+  if (faults_ & proto::fault::kLowBattery) {
+    reply_nack(view, Error::kLowBattery, from, 0);
+    return;
+  }
+  motion_target_ = target;
+  motion_active_ = true;
+  motion_expiry_us_ = hal_.now_us() + seconds_to_us(lifetime_s);
+  set_fault(proto::fault::kFailsafeTimeout | proto::fault::kCommandExpired, false);
+}
+
+// ------------------------------------------------------------------------------------ control
+
+void Robot::step() {
+  const uint64_t now = hal_.now_us();
+  const uint64_t period_us = kUsPerS / static_cast<uint64_t>(param(ParamId::kControlRateHz));
+  if (now - last_control_us_ >= period_us) {
+    // The real elapsed time, not the nominal period: the loop is polled and jitters.
+    run_control(now, static_cast<float>(now - last_control_us_) * 1e-6f);
+    last_control_us_ = now;
+  }
+  const float rate_hz = param(ParamId::kTelemetryRateHz);
+  if (rate_hz > 0.0f && heard_host_ && now - last_telemetry_us_ >= static_cast<uint64_t>(1e6f / rate_hz)) {
+    send_telemetry(now);
+    last_telemetry_us_ = now;
+  }
+  nack_tokens_ = min(kNacksPerSecond, nack_tokens_ + kNacksPerSecond * 1e-6f * static_cast<float>(now - last_step_us_));
+  last_step_us_ = now;
+}
+
+void Robot::run_control(uint64_t now_us, float dt_s) {
+  int32_t counts[2] = {0, 0};
+  hal_.read_encoders(&counts[0], &counts[1]);
+  Wheel* wheels[2] = {&left_, &right_};
+  float delta_rad[2];
+  const float rad_per_count = 2.0f * kPi / param(ParamId::kEncoderCountsPerRev);
+  for (int i = 0; i < 2; ++i) {
+    wheels[i]->speed.update(counts[i], now_us);
+    delta_rad[i] = static_cast<float>(counts[i] - wheels[i]->last_count) * rad_per_count;
+    wheels[i]->last_count = counts[i];
+  }
+  odometry_.update(delta_rad[0], delta_rad[1], geometry_);
+  update_battery(now_us, dt_s);
+
+  if (estop_latched_) {
+    for (Wheel* w : wheels) w->pid.reset(w->speed.speed_rad_s());
+    hal_.set_motor_duty(0.0f, 0.0f);
+    state_ = proto::RobotState::kEstop;
+    set_fault(proto::fault::kEstopLatched, true);
+    return;
+  }
+  set_fault(proto::fault::kEstopLatched, false);
+
+  const float target_scale = motion_target_update(now_us);
+  const float accel = motion_active_ ? param(ParamId::kMaxWheelAccelRadS2) : param(ParamId::kFailsafeDecelRadS2);
+  const float duty_left = left_.pid.step(motion_target_.left_rad_s * target_scale, left_.speed.speed_rad_s(), dt_s, accel);
+  const float duty_right =
+      right_.pid.step(motion_target_.right_rad_s * target_scale, right_.speed.speed_rad_s(), dt_s, accel);
+  hal_.set_motor_duty(duty_left, duty_right);
+
+  const bool moving = left_.pid.setpoint_rad_s() != 0.0f || right_.pid.setpoint_rad_s() != 0.0f;
+  if (motion_active_) {
+    state_ = proto::RobotState::kDriving;
+  } else if (faults_ & proto::fault::kFailsafeTimeout) {
+    state_ = proto::RobotState::kFailsafe;
+  } else {
+    state_ = moving ? proto::RobotState::kStopping : proto::RobotState::kIdle;
+  }
+}
+
+// Ends motion when its command expired, the host went quiet, the link or the battery failed.
+// Returns 1 while the commanded target stands, 0 once the robot must stop.
+float Robot::motion_target_update(uint64_t now_us) {
+  set_fault(proto::fault::kLinkDown, !hal_.link_up());
+  if (!motion_active_) return 0.0f;
+  if (now_us - last_command_us_ > seconds_to_us(param(ParamId::kFailsafeTimeoutS))) {
+    set_fault(proto::fault::kFailsafeTimeout, true);
+    motion_active_ = false;
+  } else if (now_us > motion_expiry_us_) {
+    set_fault(proto::fault::kCommandExpired, true);
+    motion_active_ = false;
+  } else if (!hal_.link_up() || (faults_ & proto::fault::kLowBattery)) {
+    motion_active_ = false;
+  }
+  return motion_active_ ? 1.0f : 0.0f;
+}
+
+void Robot::update_battery(uint64_t, float dt_s) {
+  const float volts = hal_.battery_v();
+  const float cutoff = param(ParamId::kLowBatteryCutoffV);
+  low_battery_s_ = volts < cutoff ? low_battery_s_ + dt_s : 0.0f;
+  if (low_battery_s_ >= kLowBatteryHoldS) set_fault(proto::fault::kLowBattery, true);
+  if (volts > cutoff + kLowBatteryHysteresisV) set_fault(proto::fault::kLowBattery, false);
+}
+
+// ------------------------------------------------------------------------------------ sending
+
+template <class Message>
+void Robot::send(const Message& message, const PeerAddress& to, bool sign) {
+  uint8_t frame[proto::kMaxFrameSize];
+  proto::Signing signing{&key_, kRobotLinkId, 0};
+  if (sign && active_.has_key) {
+    tx_counter_ += 1;
+    if (tx_counter_ > stored_.tx_counter_mark) {  // SPEC.md 4: the transmit counter survives reboots too
+      stored_.tx_counter_mark = tx_counter_ + proto::kReplayReserve;
+      active_.tx_counter_mark = stored_.tx_counter_mark;
+      persist(stored_);
+    }
+    signing.timestamp = tx_counter_;
+  }
+  const size_t size = proto::encode_frame(message, active_.robot_id, tx_seq_, sign && active_.has_key ? &signing : nullptr,
+                                          frame, sizeof frame);
+  if (size == 0) return;
+  tx_seq_ = static_cast<uint16_t>(tx_seq_ + 1);
+  hal_.send_packet(frame, size, to);
+}
+
+void Robot::reply_nack(const proto::FrameView& view, Error reason, const PeerAddress& to, uint64_t detail) {
+  if (nack_tokens_ < 1.0f) return;  // at most kNacksPerSecond: no amplifier for floods
+  nack_tokens_ -= 1.0f;
+  proto::Nack nack;
+  nack.nacked_msg_id = view.msg_id;
+  nack.nacked_seq = view.seq;
+  nack.reason = static_cast<uint8_t>(reason);
+  nack.detail = detail;
+  send(nack, to, true);
+}
+
+void Robot::reply_ack(const proto::FrameView& view, const PeerAddress& to) {
+  proto::Ack ack;
+  ack.acked_msg_id = view.msg_id;
+  ack.acked_seq = view.seq;
+  send(ack, to, true);
+}
+
+void Robot::reply_param(uint16_t param_id, const PeerAddress& to) {
+  proto::ParamValue value;
+  value.param_id = param_id;
+  value.value = active_.param(static_cast<ParamId>(param_id));
+  value.persisted = value.value == stored_.param(static_cast<ParamId>(param_id)) ? 1 : 0;
+  send(value, to, true);
+}
+
+void Robot::send_telemetry(uint64_t now_us) {
+  proto::Telemetry t;
+  t.set_uptime_s(static_cast<double>(now_us - boot_us_) * 1e-6);
+  t.encoder_left = left_.last_count;
+  t.encoder_right = right_.last_count;
+  t.set_measured_left_rad_s(left_.speed.speed_rad_s());
+  t.set_measured_right_rad_s(right_.speed.speed_rad_s());
+  t.set_commanded_left_rad_s(left_.pid.setpoint_rad_s());
+  t.set_commanded_right_rad_s(right_.pid.setpoint_rad_s());
+  t.set_duty_left(left_.pid.duty());
+  t.set_duty_right(right_.pid.duty());
+  const Pose2D& pose = odometry_.pose();
+  t.set_pose_x_m(pose.x_m);
+  t.set_pose_y_m(pose.y_m);
+  t.set_heading_rad(pose.heading_rad);
+  t.set_battery_v(hal_.battery_v());
+  t.rssi_dbm = hal_.rssi_dbm();
+  t.state = static_cast<uint8_t>(state_);
+  t.fault_flags = faults_;
+  t.set_last_command_age_s(static_cast<float>(now_us - last_command_us_) * 1e-6f);
+  send(t, telemetry_peer_, true);
+}
+
+}  // namespace firmware
+}  // namespace floorloop

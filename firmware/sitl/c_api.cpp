@@ -1,0 +1,93 @@
+// The SITL firmware as a shared library with a C ABI, for the sim bridge to load (ctypes) and
+// step in lockstep with its physics: inputs are time, encoder counts, battery voltage and received
+// packets; outputs are motor duties, packets to send and console lines.
+#include <stdint.h>
+#include <string.h>
+
+#include <new>
+
+#include "sitl/sitl_robot.hpp"
+
+using floorloop::firmware::PeerAddress;
+using floorloop::firmware::sitl::SitlRobot;
+
+#define FL_API extern "C" __attribute__((visibility("default")))
+
+// A powered-off robot with empty flash; fl_sitl_load_storage (optional) then fl_sitl_boot start it.
+FL_API void* fl_sitl_create() { return new (std::nothrow) SitlRobot(); }
+
+FL_API void fl_sitl_destroy(void* robot) { delete static_cast<SitlRobot*>(robot); }
+
+// Power on, or cycle power (firmware state lost, storage kept), e.g. after the console's reboot.
+FL_API void fl_sitl_boot(void* robot) { static_cast<SitlRobot*>(robot)->boot(); }
+
+FL_API void fl_sitl_set_inputs(void* handle, uint64_t now_us, int32_t encoder_left, int32_t encoder_right,
+                               float battery_v, int8_t rssi_dbm, int link_up) {
+  auto& hal = static_cast<SitlRobot*>(handle)->hal();
+  hal.set_time_us(now_us);
+  hal.encoder_left = encoder_left;
+  hal.encoder_right = encoder_right;
+  hal.battery = battery_v;
+  hal.rssi = rssi_dbm;
+  hal.link = link_up != 0;
+}
+
+// Runs the firmware's main loop once at the time given by fl_sitl_set_inputs.
+FL_API void fl_sitl_step(void* handle) { static_cast<SitlRobot*>(handle)->robot().step(); }
+
+FL_API void fl_sitl_receive(void* handle, const uint8_t* data, size_t len, uint32_t ip, uint16_t port) {
+  static_cast<SitlRobot*>(handle)->robot().handle_packet(data, len, PeerAddress{ip, port});
+}
+
+FL_API void fl_sitl_motor_duty(void* handle, float* left, float* right) {
+  auto& hal = static_cast<SitlRobot*>(handle)->hal();
+  *left = hal.duty_left;
+  *right = hal.duty_right;
+}
+
+// Takes the oldest packet the robot sent; returns its size (0: none, or capacity too small, in
+// which case it stays queued).
+FL_API size_t fl_sitl_pop_packet(void* handle, uint8_t* out, size_t capacity, uint32_t* ip, uint16_t* port) {
+  auto& outbox = static_cast<SitlRobot*>(handle)->hal().outbox;
+  if (outbox.empty() || outbox.front().data.size() > capacity) return 0;
+  const auto& packet = outbox.front();
+  const size_t size = packet.data.size();
+  memcpy(out, packet.data.data(), size);
+  *ip = packet.peer.ip;
+  *port = packet.peer.port;
+  outbox.pop_front();
+  return size;
+}
+
+// Bytes typed into the serial console. Returns 1 when the console asked for a reboot.
+FL_API int fl_sitl_console_feed(void* handle, const uint8_t* data, size_t len) {
+  auto* robot = static_cast<SitlRobot*>(handle);
+  robot->console().feed(data, len);
+  return robot->console().reboot_requested() ? 1 : 0;
+}
+
+// Takes the oldest console line into out (NUL-terminated); returns its length + 1, or 0 when none.
+FL_API size_t fl_sitl_pop_console_line(void* handle, char* out, size_t capacity) {
+  auto& lines = static_cast<SitlRobot*>(handle)->hal().console_lines;
+  if (lines.empty() || lines.front().size() + 1 > capacity) return 0;
+  const size_t size = lines.front().size() + 1;
+  memcpy(out, lines.front().c_str(), size);
+  lines.pop_front();
+  return size;
+}
+
+FL_API size_t fl_sitl_storage(void* handle, uint8_t* out, size_t capacity) {
+  const auto& storage = static_cast<SitlRobot*>(handle)->hal().storage;
+  if (storage.size() > capacity) return 0;
+  memcpy(out, storage.data(), storage.size());
+  return storage.size();
+}
+
+// Replaces the flash contents (before fl_sitl_boot), e.g. a provisioned robot's saved config.
+FL_API void fl_sitl_load_storage(void* handle, const uint8_t* data, size_t len) {
+  static_cast<SitlRobot*>(handle)->hal().storage.assign(data, data + len);
+}
+
+FL_API void fl_sitl_fail_storage(void* handle, int fail) {
+  static_cast<SitlRobot*>(handle)->hal().storage_fails = fail != 0;
+}

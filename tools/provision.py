@@ -1,0 +1,131 @@
+"""floorloop provision: configure a robot over its serial console, then read the config back and check it.
+
+    floorloop provision --port /dev/ttyUSB0 --robot 3 --ssid cell-7 --ip 192.168.7.23 \\
+        --gateway 192.168.7.1 --secrets secrets.toml [--param failsafe_timeout_s=0.3] [--reboot]
+
+The robot key and Wi-Fi password come from the secrets file (or environment), never from the
+command line, where shell history would keep them.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import serial
+
+from floorloop.host.secrets import SecretsError, load_secrets
+
+
+class ConsoleError(RuntimeError):
+    """The robot's console refused a command or did not answer."""
+
+
+class RobotConsole:
+    """The firmware's line protocol (firmware/core/console.hpp): each command ends with 'ok' or 'error: ...'."""
+
+    def __init__(self, port: serial.Serial, timeout_s: float = 3.0):
+        self.port = port
+        self.timeout_s = timeout_s
+        self._pending = b""
+
+    def command(self, line: str) -> list[str]:
+        """Sends one command; returns the lines before its 'ok', raises ConsoleError on 'error: ...'."""
+        self.port.write(line.encode("ascii") + b"\n")
+        lines = []
+        deadline = time.monotonic() + self.timeout_s
+        while time.monotonic() < deadline:
+            reply = self._read_line(deadline)
+            if reply is None:
+                break
+            if reply == "ok":
+                return lines
+            if reply.startswith("error:"):
+                raise ConsoleError(f"{' '.join(line.split()[:2])}: {reply}")  # never the value: it may be a secret
+            lines.append(reply)
+        raise ConsoleError(f"no answer to {line.split()[0]!r} within {self.timeout_s} s")
+
+    def _read_line(self, deadline: float) -> str | None:
+        while b"\n" not in self._pending:
+            self.port.timeout = max(0.01, deadline - time.monotonic())
+            chunk = self.port.read(256)
+            if not chunk and time.monotonic() >= deadline:
+                return None
+            self._pending += chunk
+        line, self._pending = self._pending.split(b"\n", 1)
+        return line.decode("ascii", "replace").strip()
+
+    def show(self) -> dict[str, str]:
+        shown = {}
+        for line in self.command("show"):
+            name, _, value = line.partition(" ")
+            shown[name] = value
+        return shown
+
+
+def provision(console: RobotConsole, settings: dict[str, str], secret_settings: dict[str, str],
+              reboot: bool = False) -> dict[str, str]:
+    """Sets, saves and checks; returns what `show` reported. Secrets are checked as '(set)' only."""
+    console.port.write(b"\n")  # end any half-typed line
+    for name, value in {**settings, **secret_settings}.items():
+        console.command(f"set {name} {value}")
+    console.command("save")
+    shown = console.show()
+    wrong = {name: (value, shown.get(name)) for name, value in settings.items()
+             if not _same(value, shown.get(name))}
+    wrong |= {name: ("(set)", shown.get(name)) for name in secret_settings if shown.get(name) != "(set)"}
+    if wrong:
+        raise ConsoleError(f"read back differs: {wrong}")
+    if reboot:
+        console.command("reboot")
+    return shown
+
+
+def _same(expected: str, shown: str | None) -> bool:
+    if shown is None:
+        return False
+    try:
+        return abs(float(expected) - float(shown)) <= 1e-5 * max(1.0, abs(float(expected)))
+    except ValueError:
+        return expected == shown
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="floorloop provision", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyUSB0 (or a pty)")
+    parser.add_argument("--baud", type=int, default=115200)
+    parser.add_argument("--robot", type=int, required=True, help="robot id (its marker id), 0-254")
+    parser.add_argument("--ssid")
+    parser.add_argument("--ip")
+    parser.add_argument("--gateway")
+    parser.add_argument("--netmask", default="255.255.255.0")
+    parser.add_argument("--secrets", help="secrets file with the robot's key and the Wi-Fi password")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="a firmware parameter (SI)")
+    parser.add_argument("--reboot", action="store_true", help="reboot the robot afterwards to apply the network")
+    args = parser.parse_args(argv)
+    try:
+        secrets = load_secrets(args.secrets)
+        secret_settings = {"key": secrets.robot_key(args.robot).hex()}
+        if args.ssid and secrets.wifi_password:
+            secret_settings["password"] = secrets.wifi_password
+    except (SecretsError, OSError) as error:
+        print(f"floorloop provision: {error}", file=sys.stderr)
+        return 2
+    settings = {"robot_id": str(args.robot)}
+    for name in ("ssid", "ip", "gateway"):
+        if getattr(args, name):
+            settings[name] = getattr(args, name)
+    if args.ip:
+        settings["netmask"] = args.netmask
+    for item in args.param:
+        name, _, value = item.partition("=")
+        settings[name] = value
+    try:
+        with serial.Serial(args.port, args.baud, timeout=0.1) as port:
+            shown = provision(RobotConsole(port), settings, secret_settings, reboot=args.reboot)
+    except (serial.SerialException, ConsoleError) as error:
+        print(f"floorloop provision: {error}", file=sys.stderr)
+        return 1
+    print(f"robot {args.robot} provisioned and read back: " + ", ".join(f"{k} {shown[k]}" for k in settings))
+    return 0
