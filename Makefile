@@ -33,12 +33,26 @@ test-cpp: build
 test-python: build
 	$(PY) -m pytest
 
-# The codec as the ESP8266 gets it: cross-compiled with Debian's lx106 toolchain, size printed.
+# The codec and the firmware core as the ESP8266 gets them: cross-compiled with Debian's lx106
+# toolchain, sizes printed. On the chip .data, .bss and .rodata all live in its ~80 kB of DRAM, of
+# which the SDK, lwIP and Wi-Fi need about 40 kB as heap; the core (one Robot, its Console, the
+# codec) must stay within FIRMWARE_RAM_BUDGET bytes of it.
+FIRMWARE_RAM_BUDGET := 8192
+FIRMWARE_SOURCES := firmware/core/config.cpp firmware/core/console.cpp firmware/core/robot.cpp firmware/xtensa_check.cpp
 cross-size: deps
 	mkdir -p $(BUILD)/xtensa
 	xtensa-lx106-elf-g++ $(XTENSA_FLAGS) -c protocol/cpp/xtensa_check.cpp -o $(BUILD)/xtensa/protocol_codec.o
 	xtensa-lx106-elf-size $(BUILD)/xtensa/protocol_codec.o
 	@! xtensa-lx106-elf-objdump -h $(BUILD)/xtensa/protocol_codec.o | grep -E "\.(ctors|init_array)" || (echo "global constructors in the codec" && false)
+	for f in $(FIRMWARE_SOURCES); do \
+	  xtensa-lx106-elf-g++ $(XTENSA_FLAGS) -ffp-contract=off -Wdouble-promotion -Ifirmware -c $$f \
+	    -o $(BUILD)/xtensa/$$(basename $$f .cpp).o || exit 1; done
+	xtensa-lx106-elf-g++ -r -nostdlib -o $(BUILD)/xtensa/firmware_core.o \
+	  $(patsubst %.cpp,$(BUILD)/xtensa/%.o,$(notdir $(FIRMWARE_SOURCES)))
+	xtensa-lx106-elf-size $(BUILD)/xtensa/firmware_core.o
+	@xtensa-lx106-elf-size -A $(BUILD)/xtensa/firmware_core.o | awk '$$1 ~ /^\.(rodata|data|bss)/ { ram += $$2 } \
+	  END { printf "firmware core static RAM (.data + .bss + .rodata): %d bytes, budget $(FIRMWARE_RAM_BUDGET)\n", ram; \
+	  exit (ram > $(FIRMWARE_RAM_BUDGET)) }'
 
 fuzz-build: $(BUILD)/fuzz/fuzz_decode
 

@@ -48,7 +48,7 @@ class RobotConsole:
     def _read_line(self, deadline: float) -> str | None:
         while b"\n" not in self._pending:
             self.port.timeout = max(0.01, deadline - time.monotonic())
-            chunk = self.port.read(256)
+            chunk = self.port.read(max(1, self.port.in_waiting))  # read(n) would wait for all n
             if not chunk and time.monotonic() >= deadline:
                 return None
             self._pending += chunk

@@ -18,9 +18,17 @@
 // measured speeds, both wheel targets, both ramped setpoints, both duties, and
 // the pose; FNV-1a 32 over their bit patterns (little-endian bytes).
 //
-// Output: key=value lines (see print_report) for run_qemu_test.py. The runner
-// counts lx106 instructions between the replay_mark_begin()/replay_mark_end()
-// calls around each control step (their addresses come from the ELF's symbols).
+// Output: key=value lines for run_qemu_test.py.
+//
+// Instruction counts (lx106 only), two independent ways:
+// - CCOUNT: read before and after each step. Under qemu -icount shift=10 the
+//   virtual clock advances exactly 1024 ns per instruction, and CCOUNT counts
+//   that clock at the core's 40 MHz, so ticks / 40.96 = instructions. The
+//   program also times a loop of known length (ccount.calib_*), so the runner
+//   derives the ratio instead of assuming it.
+// - Trace: the runner can log every executed instruction (-singlestep -d exec)
+//   and count those between the replay_mark_begin()/replay_mark_end() calls.
+// An empty measurement before the loop gives both methods their own overhead.
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>
@@ -53,10 +61,41 @@ void out_dec(uint32_t v) { printf("%u", static_cast<unsigned>(v)); }
 }  // namespace
 #endif
 
-// Instruction-count markers. Empty, never inlined: the runner looks for their
-// entry addresses in the lx106 instruction trace.
+// Trace markers. Empty, never inlined: the runner looks for their entry
+// addresses in the lx106 instruction trace.
 extern "C" __attribute__((noinline, used)) void replay_mark_begin(void) { __asm__ volatile(""); }
 extern "C" __attribute__((noinline, used)) void replay_mark_end(void) { __asm__ volatile(""); }
+
+namespace {
+#if defined(__XTENSA__)
+inline uint32_t cycle_count() {
+  uint32_t c;
+  __asm__ volatile("rsr.ccount %0" : "=r"(c));
+  return c;
+}
+
+// CCOUNT ticks across `2 * loops + 1` instructions (mov, then addi + bnez per
+// pass), minus the same for none; all in one asm block so that the compiler
+// cannot put anything between the reads.
+uint32_t calibration_ticks(uint32_t loops) {
+  uint32_t t0, t1, t2, t3, scratch;
+  __asm__ volatile(
+      "rsr.ccount %0\n"
+      "rsr.ccount %1\n"
+      "rsr.ccount %2\n"
+      "mov %4, %5\n"
+      "1: addi %4, %4, -1\n"
+      "bnez %4, 1b\n"
+      "rsr.ccount %3\n"
+      : "=&r"(t0), "=&r"(t1), "=&r"(t2), "=&r"(t3), "=&r"(scratch)
+      : "r"(loops));
+  return (t3 - t2) - (t1 - t0);
+}
+#else
+inline uint32_t cycle_count() { return 0; }
+uint32_t calibration_ticks(uint32_t) { return 0; }
+#endif
+}  // namespace
 
 namespace {
 
@@ -285,9 +324,16 @@ void print_kv_hex(const char* key, uint32_t v) {
 }  // namespace
 
 int main() {
-  // Calibration: an empty marker pair, so the runner can subtract the markers' own cost.
+  // Calibration: CCOUNT ticks per instruction, and an empty measurement (the
+  // markers' and the CCOUNT reads' own cost, subtracted from every step).
+  const uint32_t calib_loops = 20000;
+  const uint32_t calib_ticks = calibration_ticks(calib_loops);
+  const uint32_t empty_t0 = cycle_count();
   replay_mark_begin();
   replay_mark_end();
+  const uint32_t empty_ticks = cycle_count() - empty_t0;
+  uint64_t step_ticks_sum = 0;
+  uint32_t step_ticks_min = 0xffffffffu, step_ticks_max = 0;
 
   // Locals, not globals: start.S runs no global constructors.
   ControlLoop loop;
@@ -307,9 +353,14 @@ int main() {
     input_hash.add_u32(static_cast<uint32_t>(in.linear_mm_s));
     input_hash.add_u32(static_cast<uint32_t>(in.angular_mrad_s));
 
+    const uint32_t t0 = cycle_count();
     replay_mark_begin();
     loop.step(in, out);
     replay_mark_end();
+    const uint32_t ticks = cycle_count() - t0;
+    step_ticks_sum += ticks;
+    step_ticks_min = ticks < step_ticks_min ? ticks : step_ticks_min;
+    step_ticks_max = ticks > step_ticks_max ? ticks : step_ticks_max;
 
     for (int i = 0; i < kOutputCount; ++i) {
       output_hash.add_f32(out[i]);
@@ -338,6 +389,15 @@ int main() {
     out_str("final.");
     print_kv_hex(kOutputNames[i], bits_of(out[i]));
   }
+  out_str("ccount.calib_instructions=");
+  out_dec(2 * calib_loops + 1);
+  out_str("\n");
+  print_kv_hex("ccount.calib_ticks", calib_ticks);
+  print_kv_hex("ccount.empty_ticks", empty_ticks);
+  print_kv_hex("ccount.step_ticks_sum_hi", static_cast<uint32_t>(step_ticks_sum >> 32));
+  print_kv_hex("ccount.step_ticks_sum_lo", static_cast<uint32_t>(step_ticks_sum));
+  print_kv_hex("ccount.step_ticks_min", step_ticks_min);
+  print_kv_hex("ccount.step_ticks_max", step_ticks_max);
   out_str("done=1\n");
   return 0;
 }

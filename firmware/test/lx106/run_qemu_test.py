@@ -15,11 +15,14 @@ Steps:
    software routines (rom_runtime.c, tested bit for bit in test_rom_runtime.cpp, and libgcc's
    __divsf3/__ltsf2/... ). A difference is a bug (or a contraction/excess-precision build flag),
    so by default it FAILs; --tolerance REL turns it into a bounded comparison for diagnosis.
-3. Run QEMU again with -singlestep -d exec,nochain, which logs one "Trace" line per executed
-   instruction, into a FIFO read here (the log is ~3 GB for 3000 steps, never written to disk).
-   Instructions are counted between the replay_mark_begin()/replay_mark_end() calls around each
-   control step; the first, empty marker pair measures the markers' own cost, subtracted.
-   Every --profile-every'th step is also broken down by function.
+3. Count instructions per control step. The QEMU run above uses -icount shift=10: the virtual
+   clock then advances exactly 1024 ns per executed instruction, and the core's CCOUNT register
+   counts that clock at 40 MHz (40.96 ticks per instruction). The program reads CCOUNT around
+   every step, and times a loop of known length so that the ratio is measured, not assumed.
+   With --trace, QEMU also runs with -singlestep -d exec,nochain, which logs one "Trace" line per
+   executed instruction, into a FIFO read here (~3 GB for 3000 steps, never written to disk; ~40 s):
+   the instructions between the replay_mark_begin()/replay_mark_end() calls around each step are
+   counted and broken down by function (every --profile-every'th step), as a cross-check.
 4. Print the ELF's text/data/bss, instructions per step, and the implied CPU share at 200 Hz on an
    80 MHz ESP8266, then PASS or FAIL (exit status 1 on FAIL, 2 on a build or run error).
 """
@@ -153,9 +156,32 @@ def qemu_cmd(args, elf: Path) -> list[str]:
             "-serial", "none", "-kernel", str(elf)]
 
 
+ICOUNT_SHIFT = 10  # 2^10 ns of virtual time per instruction (the largest QEMU accepts)
+
+
+def ccount_instructions(report: dict) -> dict:
+    """Instructions per step from the CCOUNT readings of an -icount run."""
+    calib_ticks = int(report["ccount.calib_ticks"], 16)
+    calib_insns = int(report["ccount.calib_instructions"])
+    if calib_ticks == 0:
+        raise RunError("CCOUNT did not advance: not an -icount run?")
+    ticks_per_insn = calib_ticks / calib_insns
+    empty = int(report["ccount.empty_ticks"], 16)
+    total = (int(report["ccount.step_ticks_sum_hi"], 16) << 32) | int(report["ccount.step_ticks_sum_lo"], 16)
+    steps = int(report["steps"])
+    return {
+        "ticks_per_insn": ticks_per_insn,
+        "overhead": empty / ticks_per_insn,
+        "mean": (total / steps - empty) / ticks_per_insn,
+        "min": (int(report["ccount.step_ticks_min"], 16) - empty) / ticks_per_insn,
+        "max": (int(report["ccount.step_ticks_max"], 16) - empty) / ticks_per_insn,
+    }
+
+
 def run_qemu(args, elf: Path) -> str:
+    cmd = qemu_cmd(args, elf) + ["-icount", f"shift={ICOUNT_SHIFT}"]
     try:
-        proc = subprocess.run(qemu_cmd(args, elf), capture_output=True, text=True, timeout=args.timeout)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
     except subprocess.TimeoutExpired as e:
         raise RunError(f"QEMU did not finish within {args.timeout} s") from e
     if proc.returncode != 0:
@@ -279,6 +305,49 @@ def trace_instructions(args, elf: Path, functions: dict[str, int]) -> tuple[Trac
     return counter, stdout.decode(errors="replace")
 
 
+def trace_report(args, elf: Path, functions: dict[str, int], rom_names: set[str], lx106: dict,
+                 counts: dict) -> None:
+    t = time.monotonic()
+    counter, traced_out = trace_instructions(args, elf, functions)
+    if parse_report(traced_out)["output_hash"] != lx106["output_hash"]:
+        raise RunError("the traced run produced different outputs")
+    if counter.pairs != args.steps + 1:
+        raise RunError(f"found {counter.pairs} marker pairs in the trace, expected {args.steps + 1}")
+    overhead = counter.counts[0]
+    per_step = [c - overhead for c in counter.counts[1:]]
+    mean = statistics.fmean(per_step)
+    # The CCOUNT window also holds the CCOUNT reads and the marker calls, the trace window only the
+    # markers; both subtract their own empty measurement, so the results must agree.
+    # (The compiler may schedule a few loop instructions inside the CCOUNT window: allow for that.)
+    agree = abs(mean - counts["mean"]) <= 10 and abs(max(per_step) - counts["max"]) <= 10
+    print(f"trace cross-check: mean {mean:.1f}, median {statistics.median(per_step):.0f}, min {min(per_step)}, "
+          f"max {max(per_step)} instructions per step ({counter.total_lines} instructions traced, marker "
+          f"overhead {overhead}; {time.monotonic() - t:.0f} s): "
+          f"{'agrees with' if agree else 'DIFFERS from'} CCOUNT")
+    if not agree:
+        raise RunError("trace and CCOUNT instruction counts differ")
+    n = counter.profiled_steps
+    if not n:
+        return
+    print(f"  per-step profile (average of {n} steps, every {args.profile_every}th):")
+    demangle = shutil.which(args.cross_prefix + "c++filt") or shutil.which("c++filt")
+    names = [k.decode() for k in counter.profile_insns]
+    pretty = dict(zip(names, run([demangle, *names]).stdout.splitlines())) if demangle else {}
+    for raw, insns in counter.profile_insns.most_common(16):
+        name = raw.decode()
+        calls = counter.profile_calls.get(name, 0)
+        origin = ("rom_runtime.c" if name in rom_names else "libgcc" if name.startswith("__")
+                  else "picolibc" if name in ("memcpy", "memset", "strlen") else "")
+        calls_text = f" ({calls / n:.1f} calls, {insns / calls:.0f}/call)" if calls else ""
+        print(f"    {insns / n:7.0f}  {pretty.get(name, name)[:58]:58s} {origin}{calls_text}")
+    rom = sum(v for k, v in counter.profile_insns.items() if k.decode() in rom_names)
+    libgcc = sum(v for k, v in counter.profile_insns.items()
+                 if k.decode().startswith("__") and k.decode() not in rom_names)
+    total = sum(counter.profile_insns.values())
+    print(f"  in the ROM stand-ins (rom_runtime.c): {100 * rom / total:.0f} %, in libgcc's float helpers "
+          f"(__divsf3, comparisons, __fixsfsi): {100 * libgcc / total:.0f} %, the rest is the control code")
+
+
 # ------------------------------------------------------------------------------------ comparison
 
 def f32(bits: int) -> float:
@@ -340,10 +409,11 @@ def main() -> int:
     p.add_argument("--picolibc-lib", default="/usr/lib/xtensa-lx106-elf/lib")
     p.add_argument("--native-opt", default="-O2")
     p.add_argument("--lx106-opt", default="-O2", help="e.g. -Os, as a size-optimised firmware build")
-    p.add_argument("--timeout", type=float, default=60.0, help="seconds for the plain QEMU run")
-    p.add_argument("--trace-timeout", type=float, default=120.0, help="seconds for the traced QEMU run")
-    p.add_argument("--no-trace", action="store_true", help="skip the instruction count")
-    p.add_argument("--profile-every", type=int, default=10, help="break down every Nth step by function")
+    p.add_argument("--timeout", type=float, default=60.0, help="seconds for the QEMU run")
+    p.add_argument("--trace", action="store_true",
+                   help="also count instructions from a full instruction trace, with a per-function profile")
+    p.add_argument("--trace-timeout", type=float, default=180.0, help="seconds for the traced QEMU run")
+    p.add_argument("--profile-every", type=int, default=10, help="with --trace: profile every Nth step")
     p.add_argument("--tolerance", type=float, default=None,
                    help="accept non-bit-exact outputs within REL * max(1, |value|)")
     args = p.parse_args()
@@ -370,7 +440,7 @@ def run_all(args) -> int:
               "but on the ESP8266 each double operation costs several times a float one")
 
     symbols = nm_symbols(args, elf, "-S")
-    functions = {s[-1]: int(s[0], 16) for s in symbols if len(s) >= 3 and s[-2] in "Tt"}
+    functions = {s[-1]: int(s[0], 16) for s in symbols if len(s) >= 3 and s[-2] in "TtWw"}
     sizes_by_name = {s[-1]: int(s[1], 16) for s in symbols if len(s) == 4}
     linked_rom = [h for h in ROM_HELPERS if h in functions]
     rom_names = {s[-1] for s in nm_symbols(args, Path(args.build_dir) / "rom_runtime.o") if s[-2] in "Tt"}
@@ -394,53 +464,31 @@ def run_all(args) -> int:
         print(line)
 
     sz = elf_sizes(args, elf)
-    step_fn = next((n for n in sizes_by_name if "ControlLoop4step" in n), None)
-    rom_bytes = sum(sizes_by_name.get(h, 0) for h in linked_rom)
+    # the control step and the firmware functions the compiler kept out of line
+    control = {n: b for n, b in sizes_by_name.items() if "ControlLoop4step" in n or "floorloop8firmware" in n}
+    rom_bytes = sum(b for n, b in sizes_by_name.items() if n in rom_names)
     print()
     print(f"lx106 ELF size:        text {sz['text']}  data {sz['data']}  bss {sz['bss']} bytes "
           f"(text includes start-up, vectors, semihosting, stand-ins, libgcc, picolibc)")
-    if step_fn:
-        print(f"  control step code:   {sizes_by_name[step_fn]} bytes (ControlLoop::step, the firmware "
-              "classes inlined into it)")
+    print(f"  control step code:   {sum(control.values())} bytes (ControlLoop::step with the firmware classes, "
+          f"{len(control)} functions)")
     print(f"  ROM stand-ins:       {rom_bytes} bytes (on the chip these are in ROM, free)")
 
-    if not args.no_trace:
-        counter, traced_out = trace_instructions(args, elf, functions)
-        if parse_report(traced_out)["output_hash"] != lx106["output_hash"]:
-            raise RunError("the traced run produced different outputs")
-        if counter.pairs != args.steps + 1:
-            raise RunError(f"found {counter.pairs} marker pairs in the trace, expected {args.steps + 1}")
-        overhead = counter.counts[0]
-        per_step = [c - overhead for c in counter.counts[1:]]
-        mean = statistics.fmean(per_step)
-        worst = max(per_step)
-        print()
-        print(f"lx106 instructions per control step: mean {mean:.0f}, median {statistics.median(per_step):.0f}, "
-              f"min {min(per_step)}, max {worst} (over {len(per_step)} steps; {counter.total_lines} "
-              f"instructions traced in all, marker overhead {overhead} subtracted)")
-        share = mean * CONTROL_HZ / CPU_HZ
-        print(f"CPU share at {CONTROL_HZ:.0f} Hz on an {CPU_HZ / 1e6:.0f} MHz ESP8266: {100 * share:.2f} % "
-              f"on average, {100 * worst * CONTROL_HZ / CPU_HZ:.2f} % for the slowest step")
-        print("  assuming ~1 instruction per cycle (lx106: most instructions 1 cycle; loads, taken branches "
-              "and calls a little more). Code running from flash through the 32 KB cache is slower on a "
-              "miss (tens of cycles per cache line); the ROM's float helpers run from ROM, and are "
-              "hand-written assembly, whereas here they are rom_runtime.c.")
-        if counter.profiled_steps:
-            n = counter.profiled_steps
-            print(f"  per-step profile (average of {n} steps, every {args.profile_every}th):")
-            demangle = shutil.which(args.cross_prefix + "c++filt") or shutil.which("c++filt")
-            names = [k.decode() for k, _ in counter.profile_insns.most_common()]
-            pretty = dict(zip(names, run([demangle, *names]).stdout.splitlines())) if demangle else {}
-            rom_share = sum(v for k, v in counter.profile_insns.items() if k.decode() in rom_names)
-            for raw, insns in counter.profile_insns.most_common(14):
-                name = raw.decode()
-                calls = counter.profile_calls.get(name, 0)
-                origin = ("rom_runtime.c" if name in rom_names else "libgcc" if name.startswith("__")
-                          else "picolibc" if name in ("memcpy", "memset", "strlen") else "")
-                calls_text = f" ({calls / n:.1f} calls, {insns / calls:.0f}/call)" if calls else ""
-                print(f"    {insns / n:7.0f}  {pretty.get(name, name)[:58]:58s} {origin}{calls_text}")
-            total = sum(counter.profile_insns.values())
-            print(f"  of which in the ROM stand-ins (rom_runtime.c): {100 * rom_share / total:.0f} %")
+    counts = ccount_instructions(lx106)
+    mean, worst = counts["mean"], counts["max"]
+    print()
+    print(f"lx106 instructions per control step: mean {mean:.0f}, min {counts['min']:.0f}, max {worst:.0f} "
+          f"(CCOUNT under -icount shift={ICOUNT_SHIFT}: {counts['ticks_per_insn']:.4f} ticks/instruction "
+          f"measured, {counts['overhead']:.0f} instructions of measurement overhead subtracted)")
+    print(f"CPU share at {CONTROL_HZ:.0f} Hz on an {CPU_HZ / 1e6:.0f} MHz ESP8266: {100 * mean * CONTROL_HZ / CPU_HZ:.2f} % "
+          f"on average, {100 * worst * CONTROL_HZ / CPU_HZ:.2f} % for the slowest step")
+    print("  assuming ~1 instruction per cycle (lx106: most instructions take 1 cycle; loads, taken branches,\n"
+          "  calls and MULL a little more). Code executed from flash through the cache is slower on a miss\n"
+          "  (tens of cycles per cache line refill). On the chip the float/int helpers are the ROM's hand-written\n"
+          "  assembly, running from ROM; here they are rom_runtime.c (see --trace for their share).")
+
+    if args.trace:
+        trace_report(args, elf, functions, rom_names, lx106, counts)
 
     print()
     print(f"({time.monotonic() - t0:.1f} s)")

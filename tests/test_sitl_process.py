@@ -1,0 +1,114 @@
+"""The SITL robot process, as a person with a terminal and a host on the network see it: provisioned
+over its pseudo-terminal, driven over UDP with the Python codec, stopping by itself when commands stop."""
+import random
+import time
+
+from floorloop.protocol import ProtocolError, ReplayWindow, Sender, decode_frame
+from floorloop.protocol.messages import Nack, Ping, Pong, SetTwist, Telemetry
+from floorloop.protocol.tables import PARAMS, Fault, ParamId, RobotState
+from floorloop.protocol.transport import UdpTransport
+from floorloop.tools import provision
+from floorloop.tools.live_fuzz import LiveFuzzer
+
+import serial
+
+ROBOT_ID = 3
+ROBOT_KEY = bytes(range(0x40, 0x60))  # the key in the secrets_file fixture
+
+WHEEL_RADIUS_M = PARAMS[ParamId.WHEEL_RADIUS_M].default
+FAILSAFE_TIMEOUT_S = PARAMS[ParamId.FAILSAFE_TIMEOUT_S].default
+
+
+def provision_robot(sitl, secrets_file) -> None:
+    argv = ["--port", sitl.console, "--robot", str(ROBOT_ID), "--ssid", "cell-7", "--ip", "192.168.7.23",
+            "--gateway", "192.168.7.1", "--secrets", str(secrets_file), "--param", "telemetry_rate_hz=50",
+            "--reboot"]
+    assert provision.main(argv) == 0
+
+
+class Host:
+    """What a host driver does, reduced: a signed stream to the robot and a replay window for replies."""
+
+    def __init__(self, sitl):
+        self.transport = UdpTransport(remote=sitl.udp)
+        self.sender = Sender(ROBOT_ID, ROBOT_KEY, link_id=1)
+        self.replies = ReplayWindow()
+
+    def send(self, message) -> None:
+        self.transport.send(self.sender.encode(message))
+
+    def messages(self, duration: float):
+        """The decoded messages that arrive in the next duration seconds."""
+        end = time.monotonic() + duration
+        while (remaining := end - time.monotonic()) > 0:
+            if (data := self.transport.receive(remaining)) is None:
+                return
+            try:
+                yield decode_frame(data, ROBOT_KEY, self.replies).message
+            except ProtocolError as error:
+                raise AssertionError(f"the robot sent a frame the host rejects: {error}")
+
+    def wait_alive(self, seconds: float = 5.0) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.send(Ping(nonce=1, sent_time_s=0.0))
+            if any(isinstance(m, Pong) for m in self.messages(0.2)):
+                return
+        raise AssertionError("the provisioned robot does not answer a signed PING")
+
+
+def test_provisioning_over_the_pseudo_terminal_persists(sitl_robot, secrets_file):
+    provision_robot(sitl_robot, secrets_file)
+    console = provision.RobotConsole(serial.Serial(sitl_robot.console, timeout=0.1))
+    shown = console.show()
+    assert (shown["robot_id"], shown["ssid"], shown["ip"]) == (str(ROBOT_ID), "cell-7", "192.168.7.23")
+    assert (shown["key"], shown["password"], shown["config"]) == ("(set)", "(set)", "stored")
+    assert shown["boot_count"] == "2"  # the reboot loaded what was saved
+    assert "cell-password" not in " ".join(shown.values())
+
+
+def test_twist_drives_wheels_and_failsafe_stops_them(sitl_robot, secrets_file):
+    provision_robot(sitl_robot, secrets_file)
+    host = Host(sitl_robot)
+    host.wait_alive()
+    linear_m_s = 0.2
+    setpoint_rad_s = linear_m_s / WHEEL_RADIUS_M
+    telemetry = []
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:  # a 20 Hz command stream, as a host controller sends
+        host.send(SetTwist(linear_m_s=linear_m_s, angular_rad_s=0.0, lifetime_s=0.5))
+        telemetry += [m for m in host.messages(0.05) if isinstance(m, Telemetry)]
+    last = telemetry[-1]
+    print(f"driving: setpoint {setpoint_rad_s:.3f} rad/s, commanded {last.commanded_left_rad_s:.3f}, "
+          f"measured {last.measured_left_rad_s:.3f} / {last.measured_right_rad_s:.3f} rad/s, "
+          f"odometry x {last.pose_x_m:.3f} m, {len(telemetry)} telemetry frames")
+    assert last.state == RobotState.DRIVING
+    assert abs(last.commanded_left_rad_s - setpoint_rad_s) < 0.01
+    for measured in (last.measured_left_rad_s, last.measured_right_rad_s):
+        assert abs(measured - setpoint_rad_s) < 0.05 * setpoint_rad_s
+
+    # Stop sending. The robot's own clock says when its motors went off after the last command.
+    after = [m for m in host.messages(1.5) if isinstance(m, Telemetry)]
+    stopped = next(t for t in after if t.duty_left == 0.0 and t.duty_right == 0.0)
+    print(f"failsafe: motors off {stopped.last_command_age_s:.3f} s after the last command "
+          f"(timeout {FAILSAFE_TIMEOUT_S} s, then a controlled deceleration)")
+    assert FAILSAFE_TIMEOUT_S < stopped.last_command_age_s < FAILSAFE_TIMEOUT_S + 0.3
+    assert stopped.fault_flags & Fault.FAILSAFE_TIMEOUT
+    assert stopped.state == RobotState.FAILSAFE
+
+
+def test_live_fuzzing_leaves_the_robot_answering(sitl_robot, secrets_file):
+    provision_robot(sitl_robot, secrets_file)
+    host = Host(sitl_robot)
+    host.wait_alive()
+    fuzzer = LiveFuzzer(host.transport, ROBOT_ID, ROBOT_KEY, random.Random(7))
+    sent, problems = 0, []
+    start = time.monotonic()
+    for batch_index in range(15):
+        batch, found = fuzzer.run_batch(200, flood=batch_index % 5 == 4)
+        sent += len(batch.cases)
+        problems += found
+    rate = sent / (time.monotonic() - start)
+    print(f"live fuzz: {sent} cases at {rate:.0f}/s, {len(problems)} problems")
+    assert not problems
+    assert sitl_robot.process.poll() is None
