@@ -3,14 +3,13 @@ over its pseudo-terminal, driven over UDP with the Python codec, stopping by its
 import random
 import time
 
-from floorloop.protocol import ProtocolError, ReplayWindow, Sender, decode_frame
-from floorloop.protocol.messages import Nack, Ping, Pong, SetTwist, Telemetry
+import serial
+
+from floorloop.protocol.messages import SetTwist, Telemetry
 from floorloop.protocol.tables import PARAMS, Fault, ParamId, RobotState
-from floorloop.protocol.transport import UdpTransport
 from floorloop.tools import provision
 from floorloop.tools.live_fuzz import LiveFuzzer
-
-import serial
+from floorloop.tools.sitl_robot import SignedLink
 
 ROBOT_ID = 3
 ROBOT_KEY = bytes(range(0x40, 0x60))  # the key in the secrets_file fixture
@@ -26,37 +25,6 @@ def provision_robot(sitl, secrets_file) -> None:
     assert provision.main(argv) == 0
 
 
-class Host:
-    """What a host driver does, reduced: a signed stream to the robot and a replay window for replies."""
-
-    def __init__(self, sitl):
-        self.transport = UdpTransport(remote=sitl.udp)
-        self.sender = Sender(ROBOT_ID, ROBOT_KEY, link_id=1)
-        self.replies = ReplayWindow()
-
-    def send(self, message) -> None:
-        self.transport.send(self.sender.encode(message))
-
-    def messages(self, duration: float):
-        """The decoded messages that arrive in the next duration seconds."""
-        end = time.monotonic() + duration
-        while (remaining := end - time.monotonic()) > 0:
-            if (data := self.transport.receive(remaining)) is None:
-                return
-            try:
-                yield decode_frame(data, ROBOT_KEY, self.replies).message
-            except ProtocolError as error:
-                raise AssertionError(f"the robot sent a frame the host rejects: {error}")
-
-    def wait_alive(self, seconds: float = 5.0) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.send(Ping(nonce=1, sent_time_s=0.0))
-            if any(isinstance(m, Pong) for m in self.messages(0.2)):
-                return
-        raise AssertionError("the provisioned robot does not answer a signed PING")
-
-
 def test_provisioning_over_the_pseudo_terminal_persists(sitl_robot, secrets_file):
     provision_robot(sitl_robot, secrets_file)
     console = provision.RobotConsole(serial.Serial(sitl_robot.console, timeout=0.1))
@@ -69,7 +37,7 @@ def test_provisioning_over_the_pseudo_terminal_persists(sitl_robot, secrets_file
 
 def test_twist_drives_wheels_and_failsafe_stops_them(sitl_robot, secrets_file):
     provision_robot(sitl_robot, secrets_file)
-    host = Host(sitl_robot)
+    host = SignedLink(sitl_robot.udp, ROBOT_ID, ROBOT_KEY)
     host.wait_alive()
     linear_m_s = 0.2
     setpoint_rad_s = linear_m_s / WHEEL_RADIUS_M
@@ -99,7 +67,7 @@ def test_twist_drives_wheels_and_failsafe_stops_them(sitl_robot, secrets_file):
 
 def test_live_fuzzing_leaves_the_robot_answering(sitl_robot, secrets_file):
     provision_robot(sitl_robot, secrets_file)
-    host = Host(sitl_robot)
+    host = SignedLink(sitl_robot.udp, ROBOT_ID, ROBOT_KEY)
     host.wait_alive()
     fuzzer = LiveFuzzer(host.transport, ROBOT_ID, ROBOT_KEY, random.Random(7))
     sent, problems = 0, []

@@ -7,7 +7,7 @@ import sys
 
 # name -> (module with a main(argv) -> int, one-line help)
 COMMANDS = {
-    "demo": ("floorloop.tools.protocol_demo", "the smoke demo: the protocol round trip against the C++ codec over UDP"),
+    "demo": ("floorloop.tools.demo", "the demo: protocol round trip against the C++ codec, then a SITL robot over UDP"),
     "bench": ("floorloop.tools.bench", "the benchmarks, as ratios against baselines measured in the same run"),
     "provision": ("floorloop.tools.provision", "configure a robot over its serial console and check it"),
     "flash": ("floorloop.tools.flash", "build the robot firmware and upload it over USB serial"),

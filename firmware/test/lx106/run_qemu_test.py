@@ -108,7 +108,9 @@ def build(args) -> tuple[Path, Path, list[Path]]:
     for src, compiler, extra in units:
         obj = out / (src.stem + ".o")
         flags = [f for f in COMMON_FLAGS if not (src.suffix != ".cpp" and f.startswith("-std"))]
-        run([compiler, *flags, args.lx106_opt, *LX106_FLAGS, *extra, *includes, "-c", str(src), "-o", str(obj)])
+        # The ROM stand-ins are not firmware code: always optimised for speed, like the ROM.
+        opt = "-O2" if src.name == "rom_runtime.c" else args.lx106_opt
+        run([compiler, *flags, opt, *LX106_FLAGS, *extra, *includes, "-c", str(src), "-o", str(obj)])
         objs.append(obj)
 
     elf = out / "control_replay.elf"
