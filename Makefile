@@ -9,7 +9,7 @@ FUZZ_FLAGS := -std=c++17 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitiz
               -Iprotocol/cpp/include
 PROTOCOL_HEADERS := $(wildcard protocol/cpp/include/floorloop/protocol/*.hpp)
 
-.PHONY: all deps build test test-cpp test-python cross-size fuzz-build fuzz-smoke fuzz demo bench clean
+.PHONY: all deps build test test-cpp test-python test-lx106 cross-size fuzz-build fuzz-smoke fuzz demo bench clean
 
 all: build
 
@@ -25,13 +25,18 @@ build: deps
 	cmake -S . -B $(BUILD) -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo
 	cmake --build $(BUILD)
 
-test: test-cpp test-python cross-size fuzz-smoke
+test: test-cpp test-python cross-size test-lx106 fuzz-smoke
 
 test-cpp: build
 	ctest --test-dir $(BUILD) --output-on-failure
 
 test-python: build
 	$(PY) -m pytest
+
+# The firmware's control step on the ESP8266's CPU (lx106) under QEMU: bit-exact against x86-64,
+# and its instructions per step.
+test-lx106: deps
+	python3 firmware/test/lx106/run_qemu_test.py --build-dir $(BUILD)/lx106
 
 # The codec and the firmware core as the ESP8266 gets them: cross-compiled with Debian's lx106
 # toolchain, sizes printed. On the chip .data, .bss and .rodata all live in its ~80 kB of DRAM, of

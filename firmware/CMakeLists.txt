@@ -44,3 +44,6 @@ foreach(test control robot vectors)
   gtest_discover_tests(firmware_${test}_test)
 endforeach()
 target_link_libraries(firmware_vectors_test PRIVATE floorloop_protocol_vectors)
+
+# The ESP8266 CPU checks: the ROM arithmetic stand-ins' host test (the QEMU replay runs from make).
+add_subdirectory(test/lx106)

@@ -4,10 +4,11 @@
 #   clang, libclang-rt-14-dev               libFuzzer with ASan/UBSan for the C++ decoder
 #   gcc-xtensa-lx106, binutils-xtensa-lx106, picolibc-xtensa-lx106-elf
 #                                           the ESP8266 (lx106) cross-compile check
+#   qemu-system-misc                        runs the control step on the lx106 CPU (qemu-system-xtensa)
 #   python3-venv                            the project's .venv
 set -euo pipefail
 packages=(cmake ninja-build g++ libgtest-dev clang libclang-rt-14-dev
-          gcc-xtensa-lx106 binutils-xtensa-lx106 picolibc-xtensa-lx106-elf python3-venv)
+          gcc-xtensa-lx106 binutils-xtensa-lx106 picolibc-xtensa-lx106-elf qemu-system-misc python3-venv)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")

@@ -1,6 +1,5 @@
 # ESP8266 (Xtensa lx106) checks: the host unit test of the ROM arithmetic stand-ins, and, when the
 # cross toolchain and QEMU are installed, the bit-exactness replay of the control step under QEMU.
-# Add to the top-level CMakeLists.txt:  add_subdirectory(firmware/test/lx106)
 cmake_minimum_required(VERSION 3.25)
 
 # rom_runtime.c is C (the top-level project enables only C++).
@@ -24,15 +23,5 @@ set_target_properties(lx106_rom_runtime_test PROPERTIES CXX_EXTENSIONS OFF)
 target_compile_options(lx106_rom_runtime_test PRIVATE -Wall -Wextra -Werror -pedantic -ffp-contract=off)
 gtest_discover_tests(lx106_rom_runtime_test)
 
-# The control step on lx106 under QEMU vs x86-64 (run_qemu_test.py builds both itself).
-find_program(LX106_CXX xtensa-lx106-elf-g++)
-find_program(QEMU_SYSTEM_XTENSA qemu-system-xtensa)
-find_package(Python3 COMPONENTS Interpreter)
-if(LX106_CXX AND QEMU_SYSTEM_XTENSA AND Python3_Interpreter_FOUND)
-  add_test(NAME lx106_control_replay
-           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_qemu_test.py
-                   --build-dir ${CMAKE_CURRENT_BINARY_DIR}/replay)
-  set_tests_properties(lx106_control_replay PROPERTIES TIMEOUT 120)
-else()
-  message(STATUS "lx106_control_replay test skipped: needs xtensa-lx106-elf-g++, qemu-system-xtensa and Python 3")
-endif()
+# The control step on lx106 under QEMU vs x86-64 is run_qemu_test.py, which builds both itself;
+# `make test` runs it directly so that its figures (instructions per step) are printed.

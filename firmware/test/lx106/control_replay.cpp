@@ -389,6 +389,9 @@ int main() {
     out_str("final.");
     print_kv_hex(kOutputNames[i], bits_of(out[i]));
   }
+  out_str("control_state_bytes=");  // RAM the controller's state needs (both wheels, odometry)
+  out_dec(static_cast<uint32_t>(sizeof loop));
+  out_str("\n");
   out_str("ccount.calib_instructions=");
   out_dec(2 * calib_loops + 1);
   out_str("\n");

@@ -61,7 +61,7 @@ DOUBLE_HELPER = re.compile(r"^__\w*df\d?$|^__\w*sfdf2$|^__\w*dfsf2$")
 CONTROL_HZ = 200.0
 CPU_HZ = 80e6
 
-COMMON_FLAGS = ["-std=c++17", "-ffp-contract=off", "-Wall", "-Wextra"]
+COMMON_FLAGS = ["-std=c++17", "-ffp-contract=off", "-Wall", "-Wextra", "-Wdouble-promotion"]
 LX106_FLAGS = ["-mlongcalls", "-mtext-section-literals", "-ffunction-sections", "-fdata-sections"]
 LX106_CXX_FLAGS = ["-fno-exceptions", "-fno-rtti", "-fno-threadsafe-statics"]
 
@@ -436,7 +436,8 @@ def run_all(args) -> int:
     called = sorted({s[-1] for obj in firmware_objs for s in nm_symbols(args, obj, "-u")})
     arith = [s for s in called if s.startswith("__")]
     doubles = [s for s in arith if DOUBLE_HELPER.match(s)]
-    print(f"arithmetic helpers called by the control code: {' '.join(arith) or 'none'}")
+    print(f"arithmetic helpers called by control_replay.o (control code and input generator): "
+          f"{' '.join(arith) or 'none'}")
     if doubles:
         print(f"WARNING: the control code uses double ({' '.join(doubles)}); rom_runtime.c provides them, "
               "but on the ESP8266 each double operation costs several times a float one")
@@ -475,6 +476,8 @@ def run_all(args) -> int:
     print(f"  control step code:   {sum(control.values())} bytes (ControlLoop::step with the firmware classes, "
           f"{len(control)} functions)")
     print(f"  ROM stand-ins:       {rom_bytes} bytes (on the chip these are in ROM, free)")
+    print(f"  control state:       {lx106['control_state_bytes']} bytes of RAM (2 estimators, 2 PIDs, odometry; "
+          "on the stack here, hence bss 0)")
 
     counts = ccount_instructions(lx106)
     mean, worst = counts["mean"], counts["max"]
