@@ -256,7 +256,7 @@ void Robot::run_control(uint64_t now_us, float dt_s) {
     wheels[i]->last_count = counts[i];
   }
   odometry_.update(delta_rad[0], delta_rad[1], geometry_);
-  update_battery(now_us, dt_s);
+  update_battery(dt_s);
 
   if (estop_latched_) {
     for (Wheel* w : wheels) w->pid.reset(w->speed.speed_rad_s());
@@ -301,7 +301,7 @@ float Robot::motion_target_update(uint64_t now_us) {
   return motion_active_ ? 1.0f : 0.0f;
 }
 
-void Robot::update_battery(uint64_t, float dt_s) {
+void Robot::update_battery(float dt_s) {
   const float volts = hal_.battery_v();
   const float cutoff = param(ParamId::kLowBatteryCutoffV);
   low_battery_s_ = volts < cutoff ? low_battery_s_ + dt_s : 0.0f;

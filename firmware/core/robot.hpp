@@ -60,7 +60,7 @@ class Robot {
 
   void run_control(uint64_t now_us, float dt_s);
   float motion_target_update(uint64_t now_us);
-  void update_battery(uint64_t now_us, float dt_s);
+  void update_battery(float dt_s);
   void dispatch(const proto::FrameView& view, const PeerAddress& from);
   void start_motion(const WheelSpeeds& target, float lifetime_s, const proto::FrameView& view,
                     const PeerAddress& from);
