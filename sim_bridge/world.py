@@ -1,0 +1,197 @@
+"""The emulated cell's world: the ground truth. Each robot is its physics, the real firmware (SITL,
+stepped with the physics) and its UDP link; the world steps them at the physics rate, resolves
+collisions with walls, obstacles and each other, applies faults and keeps the event log."""
+from __future__ import annotations
+
+import heapq
+import math
+import random
+from dataclasses import dataclass, field
+
+from .cell import Cell, RobotSpec
+from .firmware import SitlFirmware
+from .links import LinkFaults, Peer, RobotLink
+from .physics import Pose, RobotBody
+
+CONTACT_RELEASE_M = 0.005
+
+
+@dataclass
+class Event:
+    t_s: float
+    kind: str  # collision, fault, reboot
+    robot_id: int | None
+    detail: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"t_s": self.t_s, "kind": self.kind, "robot_id": self.robot_id, **self.detail}
+
+
+class SimRobot:
+    def __init__(self, spec: RobotSpec, key: bytes, rng: random.Random, udp_address: Peer | None):
+        self.spec = spec
+        self.body = RobotBody(spec, rng)
+        self.link = RobotLink(udp_address, rng)
+        self.firmware = SitlFirmware()
+        self._provision(key)
+        self.stall_until_s = {"left": -math.inf, "right": -math.inf}
+        self.duty = (0.0, 0.0)
+        self.in_contact_with: set[str] = set()
+
+    def _provision(self, key: bytes) -> None:
+        """As a person would over the serial console, before the first boot."""
+        self.firmware.boot()
+        for line in (f"set robot_id {self.spec.id}", f"set key {key.hex()}",
+                     f"set wheel_radius_m {self.spec.wheel_radius_m}", f"set wheelbase_m {self.spec.wheelbase_m}",
+                     f"set encoder_counts_per_rev {self.spec.encoder_counts_per_rev}", "save"):
+            self.firmware.console(line.encode() + b"\n")
+        replies = self.firmware.console_lines()
+        if replies.count("ok") != 6:
+            raise RuntimeError(f"robot {self.spec.id}: provisioning failed: {replies}")
+        self.firmware.boot()
+
+    def step(self, now_s: float, dt_s: float) -> Pose:
+        self.link.poll(now_s)
+        for data, peer in self.link.to_robot.due(now_s):
+            self.firmware.receive(data, peer)
+        self.body.left.stalled = now_s < self.stall_until_s["left"]
+        self.body.right.stalled = now_s < self.stall_until_s["right"]
+        self.duty = self.firmware.step(now_s, self.body.left.encoder_count(), self.body.right.encoder_count(),
+                                       self.body.battery.voltage_v, link_up=not self.link.faults.is_cut(now_s))
+        for data, peer in self.firmware.sent_packets():
+            self.link.send(data, peer, now_s)
+        return self.body.step(self.duty[0], self.duty[1], dt_s)
+
+    def close(self) -> None:
+        self.link.close()
+        self.firmware.close()
+
+
+class World:
+    """ports: "cell" binds each robot's UDP endpoint from the cell, "any" binds free loopback ports
+    (tests), None binds nothing (lockstep scripts inject datagrams with inject_packet)."""
+
+    def __init__(self, cell: Cell, seed: int | None = None, ports: str | None = "cell"):
+        self.cell = cell
+        self.seed = cell.sim.seed if seed is None else seed
+        self.dt_s = 1.0 / cell.sim.physics_rate_hz
+        self.time_s = 0.0
+        self.steps = 0
+        self.events: list[Event] = []
+        rng = random.Random(self.seed)
+        self.robots = {spec.id: SimRobot(spec, cell.sim_robot_key(spec.id), random.Random(rng.getrandbits(64)),
+                                         self._udp_address(spec, ports))
+                       for spec in cell.robots}
+        self._scheduled: list[tuple[float, int, dict]] = []  # (at_s, order, fault)
+        self._schedule_order = 0
+        self.host_replies: list[tuple[int, bytes, Peer]] = []  # what robots sent, for scripted hosts
+
+    @staticmethod
+    def _udp_address(spec: RobotSpec, ports: str | None) -> Peer | None:
+        if ports is None:
+            return None
+        return spec.udp_address if ports == "cell" else ("127.0.0.1", 0)
+
+    # ---------------------------------------------------------------------------------- stepping
+
+    def step(self, count: int = 1) -> None:
+        for _ in range(count):
+            now = self.time_s
+            while self._scheduled and self._scheduled[0][0] <= now:
+                self.inject_fault(heapq.heappop(self._scheduled)[2])
+            proposed = {rid: robot.step(now, self.dt_s) for rid, robot in self.robots.items()}
+            for rid, pose in proposed.items():
+                self._move_or_collide(self.robots[rid], pose)
+            for rid, robot in self.robots.items():
+                self.host_replies += [(rid, data, peer) for data, peer in robot.link.flush(now)]
+            self.steps += 1
+            self.time_s = self.steps * self.dt_s  # no accumulated rounding: t = n * dt
+
+    def run_for(self, seconds: float) -> None:
+        self.step(max(0, round(seconds / self.dt_s)))
+
+    def _move_or_collide(self, robot: SimRobot, pose: Pose) -> None:
+        touching = self._contacts(robot, pose)
+        for name in touching - robot.in_contact_with:
+            self.events.append(Event(self.time_s, "collision", robot.spec.id,
+                                     {"with": name, "x_m": pose.x_m, "y_m": pose.y_m}))
+        # A contact lasts until the robot has backed off a little: pushing on does not count again.
+        near = self._contacts(robot, robot.body.pose, CONTACT_RELEASE_M)
+        robot.in_contact_with = touching | (robot.in_contact_with & near)
+        if touching:
+            robot.body.stop()  # it stays where it was, wheels blocked this step
+        else:
+            robot.body.pose = pose
+
+    def _contacts(self, robot: SimRobot, pose: Pose, margin_m: float = 0.0) -> set[str]:
+        r = robot.body.radius_m + margin_m
+        arena = self.cell.arena
+        hits = set()
+        if pose.x_m < r or pose.y_m < r or pose.x_m > arena.length_m - r or pose.y_m > arena.width_m - r:
+            hits.add("wall")
+        for box in self.cell.obstacles:
+            nearest_x = min(max(pose.x_m, box.x_min_m), box.x_max_m)
+            nearest_y = min(max(pose.y_m, box.y_min_m), box.y_max_m)
+            if math.hypot(pose.x_m - nearest_x, pose.y_m - nearest_y) < r:
+                hits.add(box.name)
+        for other in self.robots.values():
+            if other is not robot:
+                p = other.body.pose
+                if math.hypot(pose.x_m - p.x_m, pose.y_m - p.y_m) < r + other.body.radius_m:
+                    hits.add(f"robot {other.spec.id}")
+        return hits
+
+    # ------------------------------------------------------------------------------------ faults
+
+    def inject_fault(self, fault: dict) -> None:
+        """A fault, as JSON-like data: {"kind": ..., "robot_id": ..., ...}; recorded in the event log.
+
+        kinds: link (loss, latency_s, jitter_s, duplicate, reorder), link_cut (duration_s),
+        reboot, battery (state_of_charge), wheel_stall (wheel: left|right, duration_s).
+        """
+        kind, robot = fault["kind"], self.robots[fault["robot_id"]]
+        if kind == "link":
+            for name in ("loss", "latency_s", "jitter_s", "duplicate", "reorder"):
+                if name in fault:
+                    setattr(robot.link.faults, name, float(fault[name]))
+        elif kind == "link_cut":
+            robot.link.faults.cut_until_s = self.time_s + float(fault["duration_s"])
+        elif kind == "reboot":
+            robot.firmware.boot()
+        elif kind == "battery":
+            battery = robot.body.battery
+            battery.charge_ah = float(fault["state_of_charge"]) * battery.spec.battery_capacity_ah
+        elif kind == "wheel_stall":
+            robot.stall_until_s[fault["wheel"]] = self.time_s + float(fault["duration_s"])
+        else:
+            raise ValueError(f"unknown fault kind {kind!r}")
+        self.events.append(Event(self.time_s, "fault", robot.spec.id,
+                                 {k: v for k, v in fault.items() if k != "robot_id"}))
+
+    def schedule_fault(self, at_s: float, fault: dict) -> None:
+        """A fault to inject when sim time reaches at_s (fault scripts)."""
+        self._schedule_order += 1
+        heapq.heappush(self._scheduled, (at_s, self._schedule_order, fault))
+
+    def inject_packet(self, robot_id: int, data: bytes, peer: Peer) -> None:
+        """Delivers a datagram to a robot's link as if a host had sent it now (lockstep scripts)."""
+        self.robots[robot_id].link.inject(data, peer, self.time_s)
+
+    # ------------------------------------------------------------------------------ ground truth
+
+    def ground_truth(self) -> dict:
+        return {
+            "t_s": self.time_s,
+            "robots": [{
+                "id": rid, "x_m": r.body.pose.x_m, "y_m": r.body.pose.y_m, "heading_rad": r.body.pose.heading_rad,
+                "linear_m_s": r.body.linear_m_s, "angular_rad_s": r.body.angular_rad_s,
+                "wheel_rad_s": [r.body.left.speed_rad_s, r.body.right.speed_rad_s],
+                "duty": list(r.duty), "battery_v": r.body.battery.voltage_v,
+                "udp": "%s:%d" % r.link.address if r.link.address else None,
+            } for rid, r in self.robots.items()],
+            "collisions": sum(1 for e in self.events if e.kind == "collision"),
+        }
+
+    def close(self) -> None:
+        for robot in self.robots.values():
+            robot.close()
