@@ -166,7 +166,7 @@ class World:
         else:
             raise ValueError(f"unknown fault kind {kind!r}")
         self.events.append(Event(self.time_s, "fault", robot.spec.id,
-                                 {k: v for k, v in fault.items() if k != "robot_id"}))
+                                 {"fault": kind, **{k: v for k, v in fault.items() if k not in ("kind", "robot_id")}}))
 
     def schedule_fault(self, at_s: float, fault: dict) -> None:
         """A fault to inject when sim time reaches at_s (fault scripts)."""

@@ -1,4 +1,5 @@
 """Fixtures of the cross-component tests."""
+import socket
 from pathlib import Path
 
 import pytest
@@ -21,3 +22,11 @@ def sitl_robot(tmp_path):
     """The stand-alone SITL robot process (make build makes it), on a free loopback port."""
     with running_sitl_robot(tmp_path / "robot.cfg") as robot:
         yield robot
+
+
+@pytest.fixture
+def free_tcp_port() -> int:
+    """A loopback TCP port that was free a moment ago (for zenoh endpoints)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -1,0 +1,60 @@
+"""The sim over zenoh, as a client on another process or machine sees it: state samples, control
+queries (pause, step, fault, truth), events. Loopback only, multicast scouting off."""
+import json
+import threading
+import time
+
+import zenoh
+
+from floorloop.sim_bridge.cell import load_cell
+from floorloop.sim_bridge.runner import SimRunner, zenoh_config
+from floorloop.sim_bridge.world import World
+
+
+def query(session, key: str, payload: bytes | None = None) -> dict:
+    replies = list(session.get(key, payload=payload, timeout=5.0))
+    assert len(replies) == 1, f"{key}: {len(replies)} replies"
+    return json.loads(replies[0].ok.payload.to_bytes())
+
+
+def test_state_control_and_events_over_zenoh(free_tcp_port):
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port}"
+    sim_session = zenoh.open(zenoh_config(listen=[endpoint]))
+    world = World(load_cell(), ports="any")
+    runner = SimRunner(world, "zt", clock="lockstep", session=sim_session)
+    client = zenoh.open(zenoh_config(connect=[endpoint]))
+    states, events = [], []
+    got_state = threading.Event()
+    client.declare_subscriber("floorloop/zt/sim/state", lambda s: (states.append(json.loads(s.payload.to_bytes())),
+                                                                    got_state.set()))
+    client.declare_subscriber("floorloop/zt/sim/events", lambda s: events.append(json.loads(s.payload.to_bytes())))
+    time.sleep(0.5)  # let the subscriptions reach the sim's session
+    runner.start()
+    try:
+        assert got_state.wait(5.0)
+        assert query(client, "floorloop/zt/sim/control/pause")["ok"]
+        t0 = query(client, "floorloop/zt/sim/control/truth")["t_s"]
+        time.sleep(0.1)
+        assert query(client, "floorloop/zt/sim/control/truth")["t_s"] == t0, "paused time stands still"
+        stepped = query(client, "floorloop/zt/sim/control/step?n=250")
+        assert abs(stepped["t_s"] - (t0 + 0.25)) < 1e-9
+        fault = {"kind": "battery", "robot_id": 2, "state_of_charge": 0.1}
+        assert query(client, "floorloop/zt/sim/control/fault", json.dumps(fault).encode())["ok"]
+        truth = query(client, "floorloop/zt/sim/control/truth")
+        battery = next(r["battery_v"] for r in truth["robots"] if r["id"] == 2)
+        assert abs(battery - 6.24) < 0.01
+        bad = query(client, "floorloop/zt/sim/control/fault", b"{not json")
+        assert not bad["ok"] and "error" in bad
+        assert not query(client, "floorloop/zt/sim/control/frobnicate")["ok"]
+        endpoints = query(client, "floorloop/zt/sim/control/endpoints")
+        assert set(endpoints["robots"]) == {"0", "1", "2"}
+        assert query(client, "floorloop/zt/sim/control/resume")["ok"]
+        time.sleep(0.3)
+        assert any(e["kind"] == "fault" and e["robot_id"] == 2 for e in events)
+        assert {r["id"] for r in states[-1]["robots"]} == {0, 1, 2}
+        print(f"{len(states)} state samples, last at sim t {states[-1]['t_s']:.2f} s (lockstep)")
+    finally:
+        runner.stop()
+        world.close()
+        client.close()
+        sim_session.close()

@@ -1,0 +1,75 @@
+"""floorloop sim: start the emulated cell and print its endpoints; Ctrl-C stops it.
+
+    floorloop sim [CELL] [--json] [--clock realtime|lockstep] [--speed F] [--faults FILE] [--ports cell|any]
+
+A fault script is TOML: [[fault]] entries with at_s, kind and robot_id, plus the kind's fields
+(see World.inject_fault), e.g.  [[fault]] at_s = 5.0  kind = "link_cut"  robot_id = 1  duration_s = 2.0
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import tomllib
+from pathlib import Path
+
+import zenoh
+
+from floorloop.sim_bridge.cell import DEFAULT_CELL, CellError, load_cell
+from floorloop.sim_bridge.runner import SimRunner, zenoh_config
+from floorloop.sim_bridge.world import World
+
+
+def load_fault_script(path: str) -> list[dict]:
+    with open(path, "rb") as f:
+        faults = tomllib.load(f).get("fault", [])
+    for fault in faults:
+        if not {"at_s", "kind", "robot_id"} <= set(fault):
+            raise CellError(f"{path}: every [[fault]] needs at_s, kind and robot_id: {fault}")
+    return faults
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="floorloop sim", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("cell", nargs="?", default=str(DEFAULT_CELL))
+    parser.add_argument("--json", action="store_true", help="print the endpoints as one JSON object")
+    parser.add_argument("--clock", choices=("realtime", "lockstep"), help="overrides the cell's [sim] clock")
+    parser.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
+    parser.add_argument("--faults", help="a fault script (TOML)")
+    parser.add_argument("--ports", choices=("cell", "any"), default="cell",
+                        help="robot UDP ports from the cell, or any free loopback ports")
+    args = parser.parse_args(argv)
+    try:
+        cell = load_cell(args.cell)
+        faults = load_fault_script(args.faults) if args.faults else []
+    except (OSError, CellError, tomllib.TOMLDecodeError) as error:
+        print(f"floorloop sim: {error}", file=sys.stderr)
+        return 2
+    session = zenoh.open(zenoh_config(cell.sim.zenoh_listen, cell.sim.zenoh_connect))
+    world = World(cell, ports=args.ports)
+    for fault in faults:
+        world.schedule_fault(fault.pop("at_s"), fault)
+    runner = SimRunner(world, Path(args.cell).stem, clock=args.clock or cell.sim.clock, speed_factor=args.speed,
+                       session=session)
+    endpoints = {**runner.endpoints(), "zenoh": list(cell.sim.zenoh_listen),
+                 "robot_keys": "derived from [sim] sim_key_seed (Cell.sim_robot_key)"}
+    if args.json:
+        print(json.dumps(endpoints), flush=True)
+    else:
+        print(f"floorloop sim: cell {args.cell}, clock {runner.clock}, zenoh {', '.join(cell.sim.zenoh_listen)}")
+        for robot_id, address in endpoints["robots"].items():
+            print(f"  robot {robot_id}: udp {address}")
+        print(f"  state {endpoints['state_key']}, events {endpoints['events_key']}, control {endpoints['control_key']}")
+        print("Ctrl-C stops it.", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    runner.start()
+    stop.wait()
+    runner.stop()
+    world.close()
+    session.close()
+    return 0
