@@ -145,4 +145,6 @@ class SimRunner:
             "events_key": f"{self.prefix}/events",
             "control_key": f"{self.prefix}/control/*",
             "clock": self.clock,
+            "consoles": {str(rid): r.console.path for rid, r in self.world.robots.items() if r.console},
+            "can_slcan": self.world.can_adapter.path if self.world.can_adapter else None,
         }

@@ -8,12 +8,18 @@ import math
 import random
 from dataclasses import dataclass, field
 
+from floorloop.protocol.can_segments import Reassembler, can_id, segment
+from floorloop.protocol.errors import ProtocolError
+
 from .cell import Cell, RobotSpec
 from .firmware import SitlFirmware
-from .links import LinkFaults, Peer, RobotLink
+from .links import Peer, RobotLink
 from .physics import Pose, RobotBody
+from .ptys import Pty, SlcanAdapter
 
 CONTACT_RELEASE_M = 0.005
+CAN_PEER: Peer = ("0.0.0.0", 0)  # where the firmware's answers to CAN requests go
+SERIAL_POLL_STEPS = 10  # consoles and the CAN adapter are read every 10 ms of sim time
 
 
 @dataclass
@@ -37,6 +43,10 @@ class SimRobot:
         self.stall_until_s = {"left": -math.inf, "right": -math.inf}
         self.duty = (0.0, 0.0)
         self.in_contact_with: set[str] = set()
+        self.console: Pty | None = None
+        self.can_reassembler = Reassembler()
+        self.can_replies: list[bytes] = []
+        self.can_transfer_id = 0
 
     def _provision(self, key: bytes) -> None:
         """As a person would over the serial console, before the first boot."""
@@ -59,11 +69,24 @@ class SimRobot:
         self.duty = self.firmware.step(now_s, self.body.left.encoder_count(), self.body.right.encoder_count(),
                                        self.body.battery.voltage_v, link_up=not self.link.faults.is_cut(now_s))
         for data, peer in self.firmware.sent_packets():
-            self.link.send(data, peer, now_s)
+            if peer == CAN_PEER:
+                self.can_replies.append(data)
+            else:
+                self.link.send(data, peer, now_s)
         return self.body.step(self.duty[0], self.duty[1], dt_s)
+
+    def serve_console(self) -> None:
+        """Bytes typed on the console's pty go to the firmware; its lines come back."""
+        typed = self.console.read()
+        if typed and self.firmware.console(typed):
+            self.firmware.boot()  # the console's reboot command
+        for line in self.firmware.console_lines():
+            self.console.write(line.encode() + b"\r\n")
 
     def close(self) -> None:
         self.link.close()
+        if self.console is not None:
+            self.console.close()
         self.firmware.close()
 
 
@@ -71,7 +94,8 @@ class World:
     """ports: "cell" binds each robot's UDP endpoint from the cell, "any" binds free loopback ports
     (tests), None binds nothing (lockstep scripts inject datagrams with inject_packet)."""
 
-    def __init__(self, cell: Cell, seed: int | None = None, ports: str | None = "cell"):
+    def __init__(self, cell: Cell, seed: int | None = None, ports: str | None = "cell", serial: bool = False):
+        """serial: also serve each robot's console and the cell's CAN bus (slcan) on pseudo-terminals."""
         self.cell = cell
         self.seed = cell.sim.seed if seed is None else seed
         self.dt_s = 1.0 / cell.sim.physics_rate_hz
@@ -84,7 +108,32 @@ class World:
                        for spec in cell.robots}
         self._scheduled: list[tuple[float, int, dict]] = []  # (at_s, order, fault)
         self._schedule_order = 0
+        self.can_adapter = SlcanAdapter() if serial else None
+        if serial:
+            for robot in self.robots.values():
+                robot.console = Pty()
         self.host_replies: list[tuple[int, bytes, Peer]] = []  # what robots sent, for scripted hosts
+
+    def _serve_serial(self) -> None:
+        for robot in self.robots.values():
+            robot.serve_console()
+        by_id = {can_id(rid, to_robot=True): robot for rid, robot in self.robots.items()}
+        for identifier, data in self.can_adapter.poll():
+            robot = by_id.get(identifier)
+            if robot is None:
+                continue  # another node's traffic on the bus
+            try:
+                frame = robot.can_reassembler.push(data)
+            except ProtocolError:
+                continue  # a broken transfer: the next START begins afresh
+            if frame is not None:
+                robot.firmware.receive(frame, CAN_PEER)
+        for rid, robot in self.robots.items():
+            for frame in robot.can_replies:
+                for chunk in segment(frame, robot.can_transfer_id):
+                    self.can_adapter.send(can_id(rid, to_robot=False), chunk)
+                robot.can_transfer_id = (robot.can_transfer_id + 1) & 0x1F
+            robot.can_replies.clear()
 
     @staticmethod
     def _udp_address(spec: RobotSpec, ports: str | None) -> Peer | None:
@@ -104,6 +153,8 @@ class World:
                 self._move_or_collide(self.robots[rid], pose)
             for rid, robot in self.robots.items():
                 self.host_replies += [(rid, data, peer) for data, peer in robot.link.flush(now)]
+            if self.can_adapter is not None and self.steps % SERIAL_POLL_STEPS == 0:
+                self._serve_serial()
             self.steps += 1
             self.time_s = self.steps * self.dt_s  # no accumulated rounding: t = n * dt
 
@@ -195,3 +246,5 @@ class World:
     def close(self) -> None:
         for robot in self.robots.values():
             robot.close()
+        if self.can_adapter is not None:
+            self.can_adapter.close()

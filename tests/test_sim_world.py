@@ -1,14 +1,15 @@
 """The emulated cell's world with the firmware in the loop, measured against its own ground truth:
 a host drives a robot over real UDP, robots stop by their failsafe, faults do what they say."""
-import math
 import time
 
+import can
 import pytest
+import serial
 
-from floorloop.protocol import ProtocolError, ReplayWindow, Sender, decode_frame
+from floorloop.protocol import Sender, decode_frame
 from floorloop.protocol.messages import Nack, Ping, Pong, SetTwist
 from floorloop.protocol.tables import ErrorCode
-from floorloop.protocol.transport import UdpTransport
+from floorloop.protocol.transport import CanTransport, UdpTransport
 from floorloop.sim_bridge.cell import load_cell
 from floorloop.sim_bridge.runner import SimRunner
 from floorloop.sim_bridge.world import World
@@ -149,3 +150,28 @@ def test_garbage_on_a_robot_link_is_survived(world):
     world.run_for(0.2)
     scripted_drive(world, 1.0)
     assert truth(world)["linear_m_s"] > 0.15
+
+
+def test_console_on_a_pty_and_the_protocol_over_can_through_python_can():
+    world = World(CELL, ports=None, serial=True)
+    runner = SimRunner(world, "serial", clock="realtime")
+    runner.start()
+    try:
+        console = serial.Serial(world.robots[2].console.path, timeout=0.5)
+        console.write(b"show\n")
+        shown = b""
+        while b"ok\r\n" not in shown:
+            chunk = console.read(256)
+            assert chunk, f"console answered only {shown!r}"
+            shown += chunk
+        assert b"robot_id 2" in shown and b"key (set)" in shown
+        bus = can.Bus(interface="slcan", channel=world.can_adapter.path, bitrate=500000, sleep_after_open=0.0)
+        with CanTransport(bus, robot_id=2) as link:
+            key = CELL.sim_robot_key(2)
+            link.send(Sender(2, key, link_id=4).encode(Ping(nonce=77)))
+            reply = decode_frame(link.receive(3.0), key).message
+        assert isinstance(reply, Pong) and reply.nonce == 77
+        console.close()
+    finally:
+        runner.stop()
+        world.close()

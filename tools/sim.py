@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"floorloop sim: {error}", file=sys.stderr)
         return 2
     session = zenoh.open(zenoh_config(cell.sim.zenoh_listen, cell.sim.zenoh_connect))
-    world = World(cell, ports=args.ports)
+    world = World(cell, ports=args.ports, serial=True)
     for fault in faults:
         world.schedule_fault(fault.pop("at_s"), fault)
     runner = SimRunner(world, Path(args.cell).stem, clock=args.clock or cell.sim.clock, speed_factor=args.speed,
@@ -61,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"floorloop sim: cell {args.cell}, clock {runner.clock}, zenoh {', '.join(cell.sim.zenoh_listen)}")
         for robot_id, address in endpoints["robots"].items():
-            print(f"  robot {robot_id}: udp {address}")
+            print(f"  robot {robot_id}: udp {address}, console {endpoints['consoles'][robot_id]}")
+        print(f"  CAN bus: slcan adapter on {endpoints['can_slcan']} (python-can interface 'slcan')")
         print(f"  state {endpoints['state_key']}, events {endpoints['events_key']}, control {endpoints['control_key']}")
         print("Ctrl-C stops it.", flush=True)
     stop = threading.Event()
