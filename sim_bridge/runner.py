@@ -108,7 +108,9 @@ class SimRunner:
             reply = self.control(verb, params, payload)
         except (KeyError, ValueError, TypeError) as error:
             reply = {"ok": False, "error": f"{type(error).__name__}: {error}"}
-        query.reply(query.key_expr, json.dumps(reply))
+        # The concrete key, not the query's (maybe wildcard) one: a get() consolidates replies by
+        # key, and several shards answering floorloop/*/sim/... must stay apart.
+        query.reply(f"{self.prefix}/control/{verb}", json.dumps(reply))
 
     def control(self, verb: str, params: dict, payload: bytes = b"") -> dict:
         with self.lock:
