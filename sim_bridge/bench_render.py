@@ -10,7 +10,7 @@ import cv2
 
 from .camera import CameraRenderer, RobotView
 from .cell import load_cell
-from .frames import CameraFrame, Encoding, encode_frame
+from floorloop.protocol.camera_frames import CameraFrame, Encoding, encode_frame
 
 CIRCLE_RADIUS_M = 0.5
 SPEED_M_S = 0.5  # about the robots' top speed: motion blur on
@@ -29,6 +29,9 @@ def circling_robots(t_s: float, centres_m: list[tuple[float, float]]) -> list[Ro
 
 
 def measure_render_fps(seconds: float = 3.0) -> dict:
+    """Frames per second over `seconds` in all: half rendering alone, half rendering and encoding
+    each frame as a JPEG frame message (whose size is reported too). The renderer's setup (the static
+    scene) is timed apart."""
     cell = load_cell()
     spec = cell.cameras[0]
     threads = cv2.getNumThreads()
@@ -49,17 +52,21 @@ def measure_render_fps(seconds: float = 3.0) -> dict:
 
         render_fps = rate(lambda i, t_s, image: None)
         jpeg_fps = rate(lambda i, t_s, image: encode_frame(CameraFrame(spec.name, i, t_s, image, Encoding.JPEG)))
+        sample = renderer.render(circling_robots(0.0, centres_m), 0.0)
+        jpeg_bytes = len(encode_frame(CameraFrame(spec.name, 0, 0.0, sample, Encoding.JPEG)))
     finally:
         cv2.setNumThreads(threads)
     return {"camera": spec.name, "width_px": spec.width_px, "height_px": spec.height_px, "robots": len(centres_m),
-            "setup_s": setup_s, "render_fps": render_fps, "render_and_jpeg_fps": jpeg_fps}
+            "setup_s": setup_s, "render_fps": render_fps, "render_and_jpeg_fps": jpeg_fps,
+            "jpeg_frame_bytes": jpeg_bytes}
 
 
 def main() -> None:
     result = measure_render_fps()
     print(f"camera render ({result['camera']}, {result['width_px']} x {result['height_px']}, {result['robots']} "
-          f"moving robots, one thread): {result['render_fps']:.0f} frames/s, with JPEG {result['render_and_jpeg_fps']:.0f} "
-          f"frames/s (target 60); setup {result['setup_s']:.1f} s")
+          f"moving robots, one thread): {result['render_fps']:.0f} frames/s, with JPEG "
+          f"{result['render_and_jpeg_fps']:.0f} frames/s (target 60), {result['jpeg_frame_bytes'] / 1000:.0f} kB a "
+          f"frame; setup {result['setup_s']:.1f} s")
 
 
 if __name__ == "__main__":

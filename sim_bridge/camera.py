@@ -13,14 +13,19 @@ cv2.aruco reports them, are top-left c + s/2 (f - r), top-right c + s/2 (f + r),
 c + s/2 (r - f), bottom-left c - s/2 (f + r). Floor targets have heading 0 (up along +x); a robot's
 marker has the robot's heading and sits on its top plate, at z = height_m.
 
-Rendering. The static scene (floor texture, arena edge, floor targets, optionally a chessboard) is
-rendered once: every pixel is sampled 4 x 4 times, each sample's floor point found exactly through
-the distortion (undistortion of the pixel grid, ray meets z = 0), and a 1 mm top-down floor image
-sampled there. Robots are drawn per frame into small supersampled windows: body and top plate as
-projected polygons, the marker warped by the homography of its four exactly projected corners
-(the rest of the lens is linear enough over a marker: see MarkerView.homography_residual_px).
-Motion blur averages sub-poses over the exposure; vignetting, exposure gain and sensor noise
-follow, in that order.
+Robots. A robot is a dark box of body_size_m x body_size_m x height_m (its sides show away from
+the nadir); its top plate is white to the edge with the marker in the middle, so the marker's quiet
+zone is what the plate leaves around it.
+
+Rendering. The static scene (floor texture, arena edge, floor targets each with a one-cell white
+quiet zone, optionally a chessboard) is rendered once: every pixel is sampled 4 x 4 times, each
+sample's floor point found exactly through the distortion (undistortion of the pixel grid, ray meets
+z = 0), a 1 mm top-down image of the floor sampled there and the samples averaged. Robots are drawn
+per frame into small windows, 4 x 4 supersampled: the box as the outline of its projected corners,
+then the top plate, warped from its own image by the homography that takes the marker's corners to
+their exact projections (the lens is that close to linear over a plate: see
+MarkerView.homography_residual_px). Motion blur averages sub-poses spread over the exposure;
+vignetting, the exposure gain and the sensor noise follow, in that order.
 """
 from __future__ import annotations
 
@@ -61,7 +66,7 @@ CHESSBOARD_SQUARES = (8, 6)  # along the board's yaw direction, across it
 CHESSBOARD_SQUARE_M = 0.035
 
 
-def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
+def _aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
 
 
@@ -197,10 +202,14 @@ class Chessboard(NamedTuple):
         return np.pad(np.where(checks == 0, BLACK_GREY, WHITE_GREY), 1, constant_values=WHITE_GREY)
 
 
+def marker_cell_count(dictionary: cv2.aruco.Dictionary) -> int:
+    """Cells along a marker's side: its bits and the one-cell black border."""
+    return dictionary.markerSize + 2
+
+
 def marker_cells(dictionary: cv2.aruco.Dictionary, marker_id: int) -> np.ndarray:
     """A marker's albedo, one value per cell, its black border included, rows from its top edge."""
-    cells = dictionary.markerSize + 2
-    bits = cv2.aruco.generateImageMarker(dictionary, marker_id, cells, borderBits=1)
+    bits = cv2.aruco.generateImageMarker(dictionary, marker_id, marker_cell_count(dictionary), borderBits=1)
     return np.where(bits > 127, WHITE_GREY, BLACK_GREY)
 
 
@@ -262,23 +271,27 @@ class _Sticker:
                               np.full((texels, texels), WHITE_GREY, dtype=np.float32))
         plate.paint(cells, cell_m, 0.0, 0.0, 0.0)
         corners = square_corners_world(0.0, 0.0, 0.0, 0.0, marker_m)
-        return cls(plate.albedo, np.column_stack(plate.texel_coordinates(corners[:, 0], corners[:, 1])).astype(np.float32))
+        marker_corners = np.column_stack(plate.texel_coordinates(corners[:, 0], corners[:, 1]))
+        return cls(plate.albedo, marker_corners.astype(np.float32))
 
 
-def _lattice_noise(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
-    """Uniform in [-1, 1), a hash of each integer lattice point and the seed: anchored to the world,
-    so every camera sees the same floor."""
+def _lattice_noise(ix: np.ndarray, iy: np.ndarray, seed: int, layer: int) -> np.ndarray:
+    """Uniform in [-1, 1), a hash of each integer lattice point, the seed and the texture layer:
+    anchored to the world, so every camera sees the same floor."""
     with np.errstate(over="ignore"):
         h = (ix.astype(np.int64).view(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
              ^ iy.astype(np.int64).view(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
-             ^ np.uint64(seed & 0xFFFFFFFFFFFFFFFF))
+             ^ (np.uint64(seed & 0xFFFFFFFF) << np.uint64(8)) ^ np.uint64(layer))
         for shift, multiplier in ((31, 0xBF58476D1CE4E5B9), (29, 0x94D049BB133111EB)):
             h = (h ^ (h >> np.uint64(shift))) * np.uint64(multiplier)
     return (h >> np.uint64(11)).astype(np.float64) / 2.0**52 - 1.0
 
 
-def _floor_image(cell: Cell, x_lo_m: float, x_hi_m: float, y_lo_m: float, y_hi_m: float) -> _TopDownImage:
-    """The floor over a window: grey inside the arena, darker outside, textured, targets laid on it."""
+def _floor_image(cell: Cell, x_lo_m: float, x_hi_m: float, y_lo_m: float, y_hi_m: float,
+                 chessboard: Chessboard | None) -> _TopDownImage:
+    """The floor over a window: grey inside the arena, darker outside, textured, the targets (and
+    the chessboard) laid on it."""
+    # The window starts on the coarse lattice, so both lattices line up with the texels.
     coarse_m = FLOOR_TEXTURE_COARSE[0]
     x0_m, y0_m = math.floor(x_lo_m / coarse_m) * coarse_m, math.floor(y_lo_m / coarse_m) * coarse_m
     per_coarse = round(coarse_m / FLOOR_TEXEL_M)
@@ -288,18 +301,20 @@ def _floor_image(cell: Cell, x_lo_m: float, x_hi_m: float, y_lo_m: float, y_hi_m
     y_m = y0_m + (np.arange(rows) + 0.5) * FLOOR_TEXEL_M
     inside = ((y_m >= 0) & (y_m <= cell.arena.width_m))[:, None] & ((x_m >= 0) & (x_m <= cell.arena.length_m))
     albedo = np.where(inside, np.float32(FLOOR_GREY), np.float32(OUTSIDE_GREY))
-    for spacing_m, amplitude in (FLOOR_TEXTURE_COARSE, FLOOR_TEXTURE_FINE):
+    for layer, (spacing_m, amplitude) in enumerate((FLOOR_TEXTURE_COARSE, FLOOR_TEXTURE_FINE)):
         per_lattice = round(spacing_m / FLOOR_TEXEL_M)
         ix = round(x0_m / spacing_m) + np.arange(columns // per_lattice)
         iy = round(y0_m / spacing_m) + np.arange(rows // per_lattice)
-        lattice = _lattice_noise(ix[None, :], iy[:, None], cell.arena.floor_texture_seed + per_lattice)
+        lattice = _lattice_noise(ix[None, :], iy[:, None], cell.arena.floor_texture_seed, layer)
         albedo += amplitude * cv2.resize(lattice.astype(np.float32), (columns, rows), interpolation=cv2.INTER_CUBIC)
     floor = _TopDownImage(x0_m, y0_m, FLOOR_TEXEL_M, albedo)
-    dictionary = aruco_dictionary(cell.markers.dictionary)
+    dictionary = _aruco_dictionary(cell.markers.dictionary)
     for target in cell.targets:
         cells = np.pad(marker_cells(dictionary, target.id), QUIET_ZONE_CELLS, constant_values=WHITE_GREY)
-        floor.paint(cells, cell.markers.floor_marker_size_m / (dictionary.markerSize + 2), target.x_m, target.y_m,
+        floor.paint(cells, cell.markers.floor_marker_size_m / marker_cell_count(dictionary), target.x_m, target.y_m,
                     TARGET_HEADING_RAD)
+    if chessboard is not None:
+        floor.paint(chessboard.cells(), CHESSBOARD_SQUARE_M, *chessboard)
     return floor
 
 
@@ -312,9 +327,7 @@ def _render_static_scene(camera: CameraModel, cell: Cell, chessboard: Chessboard
     v, u = np.mgrid[-1:h + 1, -1:w + 1]
     floor_points = camera.points_at_height(np.column_stack([u.ravel(), v.ravel()]), 0.0)
     x_m, y_m = (floor_points[:, axis].reshape(u.shape) for axis in (0, 1))
-    floor = _floor_image(cell, x_m.min(), x_m.max(), y_m.min(), y_m.max())
-    if chessboard is not None:
-        floor.paint(chessboard.cells(), CHESSBOARD_SQUARE_M, *chessboard)
+    floor = _floor_image(cell, x_m.min(), x_m.max(), y_m.min(), y_m.max(), chessboard)
     size = ((w + 2) * n, (h + 2) * n)
     xs, ys = (cv2.resize(c.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)[n:-n, n:-n] for c in (x_m, y_m))
     map_x, map_y = floor.texel_coordinates(xs, ys)
@@ -349,8 +362,9 @@ class _Placement:
 class CameraRenderer:
     """Frames of one camera of the cell: 8-bit grayscale, width_px x height_px (see the module docstring).
 
-    seed and the camera's name choose the sensor noise; frames are a pure function of the seed,
-    the robots and the frame index round(t_s * rate_hz)."""
+    The seed (non-negative) and the camera's name choose the sensor noise: a frame is a function of
+    the seed, the robots and the frame index round(t_s * rate_hz), nothing else. chessboard, if
+    given as (x_m, y_m, yaw_rad), lays a calibration board on the floor (see Chessboard)."""
 
     def __init__(self, cell: Cell, spec: CameraSpec, seed: int,
                  chessboard: tuple[float, float, float] | None = None):
@@ -359,8 +373,7 @@ class CameraRenderer:
         self.camera = CameraModel(spec)
         self._seed = [seed, zlib.crc32(spec.name.encode())]
         self._robots = {r.id: r for r in cell.robots}
-        self._dictionary = aruco_dictionary(cell.markers.dictionary)
-        self._marker_cell_count = self._dictionary.markerSize + 2
+        self._dictionary = _aruco_dictionary(cell.markers.dictionary)
         self._scene = _render_static_scene(self.camera, cell, None if chessboard is None else Chessboard(*chessboard))
         self._vignette = _vignette(self.camera, spec.vignetting)
         self._background = np.rint(self._scene * self._vignette).clip(0, 255).astype(np.uint8)
@@ -372,7 +385,8 @@ class CameraRenderer:
         self._noise_bank = np.rint(rng.normal(0.0, spec.noise_sigma, shape)).astype(np.int16)
 
     def render(self, robots: Sequence[RobotView], t_s: float, exposure_gain: float = 1.0) -> np.ndarray:
-        """The frame whose exposure is centred on t_s, the robots at their poses at t_s."""
+        """The frame whose exposure is centred on t_s, robots at their poses at t_s; exposure_gain
+        scales the light (a fault to inject: 0 is a dead camera, 3 a blown-out one)."""
         frame = self._background.copy()
         subposes = self._subpose_count(robots)
         placements = [p for p in (self._place(r, subposes) for r in robots) if p is not None]
@@ -384,7 +398,9 @@ class CameraRenderer:
 
     def ground_truth(self, robots: Sequence[RobotView]) -> dict[int, np.ndarray]:
         """Marker id -> (4, 2) corner pixels (cv2.aruco's order) of every floor target and robot
-        marker that lies, with its white margin, inside the image and that nothing hides."""
+        marker that lies, with its white margin, inside the image and that no robot's body covers
+        (at the middle of the exposure): a floor target's quiet zone counts, and only a higher robot
+        can hide a robot's marker."""
         placements = [p for p in (self._place(r, 1) for r in robots) if p is not None]
         bodies = [p.silhouette for p in placements]
         truth = {t.marker_id: t.corners_px for t, outline in self._targets
@@ -400,7 +416,7 @@ class CameraRenderer:
     def _visible_targets(self) -> list[tuple[MarkerView, np.ndarray]]:
         """The floor targets in view, each with its outline including the quiet zone."""
         size_m = self.cell.markers.floor_marker_size_m
-        margin_m = QUIET_ZONE_CELLS * size_m / self._marker_cell_count
+        margin_m = QUIET_ZONE_CELLS * size_m / marker_cell_count(self._dictionary)
         visible = []
         for t in self.cell.targets:
             view = MarkerView.of(self.camera, t.id, t.x_m, t.y_m, 0.0, TARGET_HEADING_RAD, size_m)

@@ -8,8 +8,9 @@ Key space (<cell> is the cell file's name, e.g. "default"):
     floorloop/<cell>/sim/state             JSON ground truth (World.ground_truth), every 50 ms of sim time
     floorloop/<cell>/sim/events            JSON, one sample per event (collision, fault)
     floorloop/<cell>/sim/control/<verb>    queryable; replies JSON {"ok": true, ...} or {"ok": false, "error": ...}
-        pause | resume | step?n=N | speed?factor=F | fault (payload: a fault as JSON, see World.inject_fault)
-        | truth | events | endpoints
+        pause | resume | step?n=N | speed?factor=F | fault (payload: a fault as JSON, see World.inject_fault
+        and EmulatedCameras.inject_fault) | truth | events | endpoints
+    floorloop/<cell>/camera/<name>/frame   camera frames (sim_bridge/cameras.py), when cameras are on
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import time
 
 import zenoh
 
+from .cameras import EmulatedCameras
 from .world import World
 
 STATE_PERIOD_S = 0.05
@@ -37,7 +39,7 @@ def zenoh_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] | 
 
 class SimRunner:
     def __init__(self, world: World, cell_name: str, clock: str = "realtime", speed_factor: float = 1.0,
-                 session: zenoh.Session | None = None):
+                 session: zenoh.Session | None = None, cameras: bool = False):
         self.world = world
         self.clock = clock
         self.speed_factor = speed_factor
@@ -54,6 +56,7 @@ class SimRunner:
             self._state = session.declare_publisher(f"{self.prefix}/state")
             self._events = session.declare_publisher(f"{self.prefix}/events")
             self._control = session.declare_queryable(f"{self.prefix}/control/*", self._on_control)
+        self.cameras = EmulatedCameras(world, cell_name, session) if cameras and session is not None else None
 
     # ------------------------------------------------------------------------------------ clock
 
@@ -94,6 +97,8 @@ class SimRunner:
         if self.world.time_s >= self._next_state_s:
             self._state.put(json.dumps(self.world.ground_truth()))
             self._next_state_s = self.world.time_s + STATE_PERIOD_S
+        if self.cameras is not None:
+            self.cameras.publish_due()
         for event in self.world.events[self._events_sent:]:
             self._events.put(json.dumps(event.as_dict()))
         self._events_sent = len(self.world.events)
@@ -129,7 +134,13 @@ class SimRunner:
                 self.speed_factor = factor
                 self._re_anchor()
             elif verb == "fault":
-                self.world.inject_fault(json.loads(payload))
+                fault = json.loads(payload)
+                if str(fault.get("kind", "")).startswith("camera_"):
+                    if self.cameras is None:
+                        raise ValueError("cameras are off")
+                    self.cameras.inject_fault(fault)
+                else:
+                    self.world.inject_fault(fault)
             elif verb == "truth":
                 return {"ok": True, **self.world.ground_truth()}
             elif verb == "events":
@@ -149,4 +160,5 @@ class SimRunner:
             "clock": self.clock,
             "consoles": {str(rid): r.console.path for rid, r in self.world.robots.items() if r.console},
             "can_slcan": self.world.can_adapter.path if self.world.can_adapter else None,
+            "cameras": {name: c.key for name, c in self.cameras.cameras.items()} if self.cameras else {},
         }

@@ -17,7 +17,7 @@ def test_sim_prints_endpoints_answers_and_stops_cleanly(tmp_path, free_tcp_port)
     cell_file = tmp_path / "testcell.toml"
     cell_file.write_text(cell_text.replace('zenoh_listen = ["tcp/127.0.0.1:7447"]',
                                            f'zenoh_listen = ["tcp/127.0.0.1:{port}"]'))
-    process = subprocess.Popen([sys.executable, "-m", "floorloop.tools.cli", "sim", str(cell_file), "--json",
+    process = subprocess.Popen([sys.executable, "-m", "floorloop.tools.cli", "sim", str(cell_file), "--json", "--no-cameras",
                                 "--ports", "any"], stdout=subprocess.PIPE, text=True)
     try:
         endpoints = json.loads(process.stdout.readline())

@@ -26,7 +26,7 @@ def shard_cell(path, listen: str, connect: list[str], robot_ids: list[int]):
 
 
 def start_shard(cell_path):
-    process = subprocess.Popen([sys.executable, "-m", "floorloop.tools.cli", "sim", str(cell_path), "--json",
+    process = subprocess.Popen([sys.executable, "-m", "floorloop.tools.cli", "sim", str(cell_path), "--json", "--no-cameras",
                                 "--ports", "any"], stdout=subprocess.PIPE, text=True)
     return process, json.loads(process.stdout.readline())
 

@@ -5,7 +5,9 @@ Python codec and the C++ codec, against pymavlink doing the same with signed MAV
 similar size (HIL_STATE, 56-byte payload, beside our 50-byte TELEMETRY). Best of 3 runs each.
 
 Emulated cell: the lockstep real-time factor of the default cell (3 robots with their firmware,
-1 kHz physics, cameras off) while all three drive, against the wall clock (1.0 = real time).
+1 kHz physics, cameras off) while all three drive, against the wall clock (1.0 = real time); and
+one camera's render rate on one thread, with and without JPEG, against the rate the default cell
+needs (2 cameras x 30 frames/s on one core).
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from floorloop.protocol.messages import Telemetry  # noqa: E402
 from floorloop.protocol.native import NativeCodec  # noqa: E402
 from floorloop.protocol import Sender  # noqa: E402
 from floorloop.protocol.messages import SetTwist  # noqa: E402
+from floorloop.sim_bridge.bench_render import measure_render_fps  # noqa: E402
 from floorloop.sim_bridge.cell import load_cell  # noqa: E402
 from floorloop.sim_bridge.world import World  # noqa: E402
 
@@ -100,6 +103,13 @@ def main(argv: list[str] | None = None) -> int:
     rtf = max(lockstep_real_time_factor() for _ in range(REPEATS))
     print("emulated cell, lockstep, 3 robots with firmware, 1 kHz physics, cameras off (baseline: real time)")
     print(f"  {'real-time factor':24s} {rtf:12.1f}x")
+    render = measure_render_fps()
+    needed = sum(c.rate_hz for c in load_cell().cameras)
+    print(f"camera render, 1280 x 720, 3 moving robots, one thread (baseline: the {needed:.0f} frames/s the "
+          "default cell needs)")
+    print(f"  {'render':24s} {render['render_fps']:12.0f} /s   {render['render_fps'] / needed:.2f}x")
+    print(f"  {'render + JPEG frame':24s} {render['render_and_jpeg_fps']:12.0f} /s   "
+          f"{render['render_and_jpeg_fps'] / needed:.2f}x")
     return 0
 
 

@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clock", choices=("realtime", "lockstep"), help="overrides the cell's [sim] clock")
     parser.add_argument("--speed", type=float, default=1.0, help="real-time speed factor")
     parser.add_argument("--faults", help="a fault script (TOML)")
+    parser.add_argument("--no-cameras", action="store_true", help="do not render the cameras")
     parser.add_argument("--ports", choices=("cell", "any"), default="cell",
                         help="robot UDP ports from the cell, or any free loopback ports")
     args = parser.parse_args(argv)
@@ -53,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     for fault in faults:
         world.schedule_fault(fault.pop("at_s"), fault)
     runner = SimRunner(world, Path(args.cell).stem, clock=args.clock or cell.sim.clock, speed_factor=args.speed,
-                       session=session)
+                       session=session, cameras=not args.no_cameras)
     endpoints = {**runner.endpoints(), "zenoh": list(cell.sim.zenoh_listen),
                  "robot_keys": "derived from [sim] sim_key_seed (Cell.sim_robot_key)"}
     if args.json:
@@ -64,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  robot {robot_id}: udp {address}, console {endpoints['consoles'][robot_id]}")
         print(f"  CAN bus: slcan adapter on {endpoints['can_slcan']} (python-can interface 'slcan')")
         print(f"  state {endpoints['state_key']}, events {endpoints['events_key']}, control {endpoints['control_key']}")
+        for name, key in endpoints["cameras"].items():
+            print(f"  camera {name}: {key}")
         print("Ctrl-C stops it.", flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -67,7 +67,7 @@ class CameraFrame:
 def encode_frame(frame: CameraFrame, jpeg_quality: int = JPEG_QUALITY) -> bytes:
     """The message for a frame; ValueError if the frame cannot be represented."""
     image = frame.image
-    if image.dtype != np.uint8 or image.ndim != 2 or not (0 < image.shape[0] <= 0xFFFF and 0 < image.shape[1] <= 0xFFFF):
+    if image.dtype != np.uint8 or image.ndim != 2 or not all(0 < side <= 0xFFFF for side in image.shape):
         raise ValueError(f"an image is 2-D uint8 of 1 to 65535 px a side, not {image.dtype} {image.shape}")
     name = frame.camera.encode()
     if len(name) > NAME_SIZE or b"\0" in name:
@@ -102,7 +102,7 @@ def decode_frame(data: bytes) -> CameraFrame:
     if crc != zlib.crc32(payload, zlib.crc32(memoryview(data)[:_PREFIX.size])):
         raise FrameFormatError("CRC mismatch: the frame is corrupt")
     # Past the CRC only a buggy encoder can get these wrong; say so rather than crash.
-    if encoding not in set(Encoding) or width == 0 or height == 0 or not math.isfinite(timestamp_s):
+    if encoding not in {e.value for e in Encoding} or width == 0 or height == 0 or not math.isfinite(timestamp_s):
         raise FrameFormatError(f"encoding {encoding}, {width} x {height} px, timestamp {timestamp_s}: invalid")
     camera = _camera_name(name)
     if encoding == Encoding.RAW_GRAY8:

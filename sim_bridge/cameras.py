@@ -1,0 +1,81 @@
+"""The cell's cameras as emulated devices: each renders the world at its rate (in sim time) and
+publishes its frames on zenoh as a real camera's driver would, under
+floorloop/<cell>/camera/<name>/frame (protocol/camera_frames.py: JPEG, grayscale, 50-byte header).
+
+Faults per camera: dropout for a duration, a lower frame rate, an exposure gain."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from floorloop.protocol.camera_frames import CameraFrame, encode_frame
+
+from .camera import CameraRenderer, RobotView
+from .world import Event, World
+
+
+@dataclass
+class CameraState:
+    renderer: CameraRenderer
+    key: str
+    rate_hz: float
+    next_frame_s: float = 0.0
+    frame_id: int = 0
+    exposure_gain: float = 1.0
+    dropout_until_s: float = -math.inf
+    frames_sent: int = 0
+
+
+class EmulatedCameras:
+    def __init__(self, world: World, cell_name: str, session):
+        self.world = world
+        self.session = session
+        self.cameras = {spec.name: CameraState(CameraRenderer(world.cell, spec, world.seed),
+                                               f"floorloop/{cell_name}/camera/{spec.name}/frame", spec.rate_hz)
+                        for spec in world.cell.cameras}
+        self._publishers = {name: session.declare_publisher(c.key) for name, c in self.cameras.items()}
+
+    def robot_views(self) -> list[RobotView]:
+        views = []
+        for rid, robot in self.world.robots.items():
+            pose, body = robot.body.pose, robot.body
+            views.append(RobotView(rid, pose.x_m, pose.y_m, pose.heading_rad,
+                                   body.linear_m_s * math.cos(pose.heading_rad),
+                                   body.linear_m_s * math.sin(pose.heading_rad), body.angular_rad_s))
+        return views
+
+    def publish_due(self) -> None:
+        """Renders and publishes every frame whose time has come."""
+        now = self.world.time_s
+        views = None
+        for name, camera in self.cameras.items():
+            if now < camera.next_frame_s:
+                continue
+            # On the rate's grid, so coarse clock steps do not slow the rate; a late frame does not
+            # make the next ones come in a burst.
+            camera.next_frame_s = max(camera.next_frame_s + 1.0 / camera.rate_hz, now)
+            camera.frame_id += 1
+            if now < camera.dropout_until_s:
+                continue  # the frame id still counts up: the host sees the gap
+            views = views or self.robot_views()
+            image = camera.renderer.render(views, now, camera.exposure_gain)
+            self._publishers[name].put(encode_frame(CameraFrame(name, camera.frame_id, now, image)))
+            camera.frames_sent += 1
+
+    def inject_fault(self, fault: dict) -> None:
+        """kinds: camera_dropout (duration_s), camera_rate (rate_hz), camera_exposure (gain)."""
+        camera = self.cameras[fault["camera"]]
+        kind = fault["kind"]
+        if kind == "camera_dropout":
+            camera.dropout_until_s = self.world.time_s + float(fault["duration_s"])
+        elif kind == "camera_rate":
+            rate = float(fault["rate_hz"])
+            if not 0.0 < rate <= camera.renderer.spec.rate_hz:
+                raise ValueError(f"rate_hz must be in (0, {camera.renderer.spec.rate_hz}]")
+            camera.rate_hz = rate
+        elif kind == "camera_exposure":
+            camera.exposure_gain = float(fault["gain"])
+        else:
+            raise ValueError(f"unknown camera fault {kind!r}")
+        self.world.events.append(Event(self.world.time_s, "fault", None,
+                                       {"fault": kind, **{k: v for k, v in fault.items() if k != "kind"}}))

@@ -1,0 +1,68 @@
+"""The emulated cameras as a host sees real ones: frames on zenoh at their rate, in which cv2.aruco
+finds the robots and targets; a dropout fault stops them for its duration."""
+import json
+import threading
+import time
+
+import cv2
+import zenoh
+
+from floorloop.protocol.camera_frames import decode_frame
+from floorloop.sim_bridge.cell import load_cell
+from floorloop.sim_bridge.runner import SimRunner, zenoh_config
+from floorloop.sim_bridge.world import World
+
+
+def test_frames_arrive_at_rate_and_show_the_markers(free_tcp_port):
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port}"
+    sim_session = zenoh.open(zenoh_config(listen=[endpoint]))
+    world = World(load_cell(), ports=None)
+    runner = SimRunner(world, "cams", clock="realtime", session=sim_session, cameras=True)
+    client = zenoh.open(zenoh_config(connect=[endpoint]))
+    frames = {"cam0": [], "cam1": []}
+    lock = threading.Lock()
+
+    def on_frame(sample):
+        frame = decode_frame(sample.payload.to_bytes())
+        with lock:
+            frames[frame.camera].append((time.monotonic(), frame))
+
+    client.declare_subscriber("floorloop/cams/camera/*/frame", on_frame)
+    time.sleep(0.5)
+    runner.start()
+    try:
+        time.sleep(2.0)
+        with lock:
+            counts = {name: len(f) for name, f in frames.items()}
+            spans = {name: f[-1][0] - f[0][0] for name, f in frames.items()}
+            last = {name: f[-1][1] for name, f in frames.items()}
+        rates = {name: (counts[name] - 1) / spans[name] for name in frames}
+        print(f"frames received over zenoh in real time: {counts}, rates {rates} Hz (camera rate 30 Hz)")
+        assert all(rate > 24.0 for rate in rates.values())
+        detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_100))
+        seen = set()
+        for frame in last.values():
+            _, ids, _ = detector.detectMarkers(frame.image)
+            seen |= set(ids.flatten().tolist()) if ids is not None else set()
+        print(f"markers detected in the last frames: {sorted(seen)}")
+        assert {0, 1, 2} <= seen and {11, 12, 13, 14, 15, 16, 17} <= seen
+        reply = list(client.get("floorloop/cams/sim/control/fault", timeout=5.0, payload=json.dumps(
+            {"kind": "camera_dropout", "camera": "cam1", "duration_s": 1.0}).encode()))
+        assert json.loads(reply[0].ok.payload.to_bytes())["ok"]
+        time.sleep(0.2)
+        with lock:
+            before = len(frames["cam1"])
+        time.sleep(0.5)
+        with lock:
+            during = len(frames["cam1"]) - before
+            gap_ids = [f.frame_id for _, f in frames["cam1"][-2:]]
+        assert during == 0, "a dropped-out camera sends nothing"
+        time.sleep(0.6)
+        with lock:
+            after = frames["cam1"][-1][1].frame_id
+        assert after > gap_ids[-1] + 20, "frames resume, with the frame ids of the gap skipped"
+    finally:
+        runner.stop()
+        world.close()
+        client.close()
+        sim_session.close()
