@@ -35,6 +35,14 @@ class EmulatedCameras:
                         for spec in world.cell.cameras}
         self._publishers = {name: session.declare_publisher(c.key) for name, c in self.cameras.items()}
 
+    def reset(self) -> None:
+        """With the world's reset: frame times start again, faults end (frame ids keep counting)."""
+        for camera in self.cameras.values():
+            camera.next_frame_s = 0.0
+            camera.rate_hz = camera.renderer.spec.rate_hz
+            camera.exposure_gain = 1.0
+            camera.dropout_until_s = -math.inf
+
     def robot_views(self) -> list[RobotView]:
         views = []
         for rid, robot in self.world.robots.items():

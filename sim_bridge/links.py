@@ -59,14 +59,18 @@ class RobotLink:
     """A robot's endpoint: host datagrams in (to the firmware), firmware datagrams out (to hosts)."""
 
     def __init__(self, address: Peer | None, rng: random.Random):
-        self.faults = LinkFaults()
-        self.to_robot = FaultyChannel(rng)
-        self.to_host = FaultyChannel(rng)
+        self.reset(rng)
         self.sock = None
         if address is not None:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind(address)
             self.sock.setblocking(False)
+
+    def reset(self, rng: random.Random) -> None:
+        """No faults, nothing in flight."""
+        self.faults = LinkFaults()
+        self.to_robot = FaultyChannel(rng)
+        self.to_host = FaultyChannel(rng)
 
     @property
     def address(self) -> Peer | None:

@@ -8,7 +8,7 @@ Key space (<cell> is the cell file's name, e.g. "default"):
     floorloop/<cell>/sim/state             JSON ground truth (World.ground_truth), every 50 ms of sim time
     floorloop/<cell>/sim/events            JSON, one sample per event (collision, fault)
     floorloop/<cell>/sim/control/<verb>    queryable; replies JSON {"ok": true, ...} or {"ok": false, "error": ...}
-        pause | resume | step?n=N | speed?factor=F | fault (payload: a fault as JSON, see World.inject_fault
+        pause | resume | step?n=N | reset | speed?factor=F | fault (payload: a fault as JSON, see World.inject_fault
         and EmulatedCameras.inject_fault) | truth | events | endpoints
     floorloop/<cell>/camera/<name>/frame   camera frames (sim_bridge/cameras.py), when cameras are on
 """
@@ -126,6 +126,13 @@ class SimRunner:
                 self._re_anchor()
             elif verb == "step":
                 self.world.step(int(params.get("n", 1)))
+                self._re_anchor()
+            elif verb == "reset":
+                self.world.reset()
+                if self.cameras is not None:
+                    self.cameras.reset()
+                self._next_state_s = 0.0
+                self._events_sent = 0
                 self._re_anchor()
             elif verb == "speed":
                 factor = float(params["factor"])

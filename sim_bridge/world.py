@@ -36,14 +36,23 @@ class Event:
 class SimRobot:
     def __init__(self, spec: RobotSpec, key: bytes, rng: random.Random, udp_address: Peer | None):
         self.spec = spec
-        self.body = RobotBody(spec, rng)
+        self.key = key
         self.link = RobotLink(udp_address, rng)
+        self.console: Pty | None = None
+        self.firmware: SitlFirmware | None = None
+        self.reset(rng)
+
+    def reset(self, rng: random.Random) -> None:
+        """Back to the cell's start: pose, battery, a freshly provisioned firmware, a clean link."""
+        self.body = RobotBody(self.spec, rng)
+        self.link.reset(rng)
+        if self.firmware is not None:
+            self.firmware.close()
         self.firmware = SitlFirmware()
-        self._provision(key)
+        self._provision(self.key)
         self.stall_until_s = {"left": -math.inf, "right": -math.inf}
         self.duty = (0.0, 0.0)
         self.in_contact_with: set[str] = set()
-        self.console: Pty | None = None
         self.can_reassembler = Reassembler()
         self.can_replies: list[bytes] = []
         self.can_transfer_id = 0
@@ -102,8 +111,8 @@ class World:
         self.time_s = 0.0
         self.steps = 0
         self.events: list[Event] = []
-        rng = random.Random(self.seed)
-        self.robots = {spec.id: SimRobot(spec, cell.sim_robot_key(spec.id), random.Random(rng.getrandbits(64)),
+        rngs = self._robot_rngs()
+        self.robots = {spec.id: SimRobot(spec, cell.sim_robot_key(spec.id), rngs[spec.id],
                                          self._udp_address(spec, ports))
                        for spec in cell.robots}
         self._scheduled: list[tuple[float, int, dict]] = []  # (at_s, order, fault)
@@ -113,6 +122,19 @@ class World:
             for robot in self.robots.values():
                 robot.console = Pty()
         self.host_replies: list[tuple[int, bytes, Peer]] = []  # what robots sent, for scripted hosts
+
+    def _robot_rngs(self) -> dict[int, random.Random]:
+        rng = random.Random(self.seed)
+        return {spec.id: random.Random(rng.getrandbits(64)) for spec in self.cell.robots}
+
+    def reset(self) -> None:
+        """Back to time 0 with the same seed: the same run can be repeated; endpoints stay."""
+        self.time_s, self.steps = 0.0, 0
+        self.events.clear()
+        self._scheduled.clear()
+        self.host_replies.clear()
+        for rid, rng in self._robot_rngs().items():
+            self.robots[rid].reset(rng)
 
     def _serve_serial(self) -> None:
         for robot in self.robots.values():

@@ -96,6 +96,16 @@ def test_same_seed_gives_the_same_trajectory_bit_for_bit():
     different_seed.close()
 
 
+def test_reset_repeats_the_run_exactly(world):
+    scripted_drive(world, 1.0, linear_m_s=0.2, angular_rad_s=0.5)
+    first = truth(world)
+    world.inject_fault({"kind": "link", "robot_id": 0, "loss": 1.0})
+    world.reset()
+    assert truth(world)["x_m"] == CELL.robots[0].x_m and world.time_s == 0.0 and not world.events
+    scripted_drive(world, 1.0, linear_m_s=0.2, angular_rad_s=0.5)
+    assert truth(world) == first
+
+
 def test_total_packet_loss_keeps_the_robot_still(world):
     world.inject_fault({"kind": "link", "robot_id": 0, "loss": 1.0})
     scripted_drive(world, 1.0)
