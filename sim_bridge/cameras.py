@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from floorloop.protocol.camera_frames import CameraFrame, encode_frame
 
 from .camera import CameraRenderer, RobotView
-from .world import Event, World
+from .world import World
 
 
 @dataclass
@@ -30,10 +30,13 @@ class EmulatedCameras:
     def __init__(self, world: World, cell_name: str, session):
         self.world = world
         self.session = session
-        self.cameras = {spec.name: CameraState(CameraRenderer(world.cell, spec, world.seed),
+        board = world.cell.calibration_target
+        chessboard = None if board is None else (board.x_m, board.y_m, board.yaw_rad)
+        self.cameras = {spec.name: CameraState(CameraRenderer(world.cell, spec, world.seed, chessboard),
                                                f"floorloop/{cell_name}/camera/{spec.name}/frame", spec.rate_hz)
                         for spec in world.cell.cameras}
         self._publishers = {name: session.declare_publisher(c.key) for name, c in self.cameras.items()}
+        world.fault_handlers["camera"] = self.inject_fault
 
     def reset(self) -> None:
         """With the world's reset: frame times start again, faults end (frame ids keep counting)."""
@@ -71,7 +74,8 @@ class EmulatedCameras:
             camera.frames_sent += 1
 
     def inject_fault(self, fault: dict) -> None:
-        """kinds: camera_dropout (duration_s), camera_rate (rate_hz), camera_exposure (gain)."""
+        """World.inject_fault's handler for kinds camera_dropout (duration_s), camera_rate (rate_hz),
+        camera_exposure (gain), each with "camera": its name."""
         camera = self.cameras[fault["camera"]]
         kind = fault["kind"]
         if kind == "camera_dropout":
@@ -85,5 +89,3 @@ class EmulatedCameras:
             camera.exposure_gain = float(fault["gain"])
         else:
             raise ValueError(f"unknown camera fault {kind!r}")
-        self.world.events.append(Event(self.world.time_s, "fault", None,
-                                       {"fault": kind, **{k: v for k, v in fault.items() if k != "kind"}}))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import hashlib
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,6 +47,14 @@ class Obstacle:
     x_max_m: float
     y_min_m: float
     y_max_m: float
+
+
+@dataclass(frozen=True)
+class CalibrationTarget:
+    """A chessboard of 8 x 6 squares of 35 mm lying on the floor (cameras render it), for calibration."""
+    x_m: float
+    y_m: float
+    yaw_rad: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -117,6 +125,7 @@ class Cell:
     robots: tuple[RobotSpec, ...]
     cameras: tuple[CameraSpec, ...]
     sim: SimSettings
+    calibration_target: CalibrationTarget | None = None
 
     def sim_robot_key(self, robot_id: int) -> bytes:
         """The emulated robot's protocol key: derived, so tests and the sim agree without a secrets file."""
@@ -125,8 +134,9 @@ class Cell:
 
 def _build(cls, raw: dict, where: str):
     names = {f.name for f in fields(cls)}
+    required = {f.name for f in fields(cls) if f.default is MISSING}
     unknown = set(raw) - names
-    missing = names - set(raw)
+    missing = required - set(raw)
     if unknown or missing:
         raise CellError(f"{where}: unknown keys {sorted(unknown)}, missing keys {sorted(missing)}")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
@@ -169,6 +179,8 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> Cell:
         cameras=tuple(_build(CameraSpec, {**camera_defaults, **c}, f"[[camera]] {c.get('name')}")
                       for c in raw.get("camera", [])),
         sim=_build(SimSettings, raw["sim"], "[sim]"),
+        calibration_target=(_build(CalibrationTarget, raw["calibration_target"], "[calibration_target]")
+                            if "calibration_target" in raw else None),
     )
     _check(cell)
     return cell

@@ -141,13 +141,7 @@ class SimRunner:
                 self.speed_factor = factor
                 self._re_anchor()
             elif verb == "fault":
-                fault = json.loads(payload)
-                if str(fault.get("kind", "")).startswith("camera_"):
-                    if self.cameras is None:
-                        raise ValueError("cameras are off")
-                    self.cameras.inject_fault(fault)
-                else:
-                    self.world.inject_fault(fault)
+                self.world.inject_fault(json.loads(payload))
             elif verb == "truth":
                 return {"ok": True, **self.world.ground_truth()}
             elif verb == "events":

@@ -6,6 +6,7 @@ from __future__ import annotations
 import heapq
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from floorloop.protocol.can_segments import Reassembler, can_id, segment
@@ -122,6 +123,7 @@ class World:
             for robot in self.robots.values():
                 robot.console = Pty()
         self.host_replies: list[tuple[int, bytes, Peer]] = []  # what robots sent, for scripted hosts
+        self.fault_handlers: dict[str, Callable[[dict], None]] = {}  # kind prefix -> device's handler
 
     def _robot_rngs(self) -> dict[int, random.Random]:
         rng = random.Random(self.seed)
@@ -220,9 +222,17 @@ class World:
         """A fault, as JSON-like data: {"kind": ..., "robot_id": ..., ...}; recorded in the event log.
 
         kinds: link (loss, latency_s, jitter_s, duplicate, reorder), link_cut (duration_s),
-        reboot, battery (state_of_charge), wheel_stall (wheel: left|right, duration_s).
+        reboot, battery (state_of_charge), wheel_stall (wheel: left|right, duration_s); and the
+        kinds of registered fault_handlers, by prefix (camera_...: see cameras.py).
         """
-        kind, robot = fault["kind"], self.robots[fault["robot_id"]]
+        kind = fault["kind"]
+        handler = self.fault_handlers.get(kind.split("_", 1)[0])
+        if handler is not None:  # devices other than robots (cameras) register their own kinds
+            handler(fault)
+            self.events.append(Event(self.time_s, "fault", None,
+                                     {"fault": kind, **{k: v for k, v in fault.items() if k != "kind"}}))
+            return
+        robot = self.robots[fault["robot_id"]]
         if kind == "link":
             for name in ("loss", "latency_s", "jitter_s", "duplicate", "reorder"):
                 if name in fault:

@@ -8,7 +8,8 @@ import cv2
 import zenoh
 
 from floorloop.protocol.camera_frames import decode_frame
-from floorloop.sim_bridge.cell import load_cell
+from floorloop.sim_bridge.cameras import EmulatedCameras
+from floorloop.sim_bridge.cell import DEFAULT_CELL, load_cell
 from floorloop.sim_bridge.runner import SimRunner, zenoh_config
 from floorloop.sim_bridge.world import World
 
@@ -66,3 +67,21 @@ def test_frames_arrive_at_rate_and_show_the_markers(free_tcp_port):
         world.close()
         client.close()
         sim_session.close()
+
+
+def test_a_calibration_target_in_the_cell_is_rendered(tmp_path):
+    cell_file = tmp_path / "calibration.toml"
+    cell_file.write_text(DEFAULT_CELL.read_text() + "\n[calibration_target]\nx_m = 1.5\ny_m = 1.5\n")
+    world = World(load_cell(cell_file), ports=None)
+    session = zenoh.open(zenoh_config())
+    try:
+        cameras = EmulatedCameras(world, "calibration", session)
+        image = cameras.cameras["cam0"].renderer.render([], 0.0)
+        # The sector-based detector: the classic one misses a board exactly square to the pixel grid.
+        found, corners = cv2.findChessboardCornersSB(image, (7, 5))
+        assert found and len(corners) == 35
+        world.inject_fault({"kind": "camera_exposure", "camera": "cam0", "gain": 0.5})
+        assert cameras.cameras["cam0"].exposure_gain == 0.5 and world.events[-1].detail["fault"] == "camera_exposure"
+    finally:
+        world.close()
+        session.close()

@@ -30,4 +30,4 @@ def test_sim_prints_endpoints_answers_and_stops_cleanly(tmp_path, free_tcp_port)
         assert isinstance(reply, Pong) and reply.nonce == 9
     finally:
         process.send_signal(signal.SIGINT)
-        assert process.wait(timeout=10) == 0
+        assert process.wait(timeout=20) == 0

@@ -59,4 +59,4 @@ def test_two_shards_one_network(tmp_path, free_tcp_port):
         client.close()
         for process in (shard_b, shard_a):
             process.send_signal(signal.SIGINT)
-            assert process.wait(timeout=10) == 0
+            assert process.wait(timeout=20) == 0

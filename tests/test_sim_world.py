@@ -185,3 +185,12 @@ def test_console_on_a_pty_and_the_protocol_over_can_through_python_can():
     finally:
         runner.stop()
         world.close()
+
+
+def test_scheduled_faults_fire_at_their_time(world):
+    world.schedule_fault(0.5, {"kind": "link_cut", "robot_id": 0, "duration_s": 0.2})
+    world.run_for(0.499)
+    assert not world.events
+    world.run_for(0.002)
+    assert world.events[0].kind == "fault" and world.events[0].detail["fault"] == "link_cut"
+    assert abs(world.events[0].t_s - 0.5) < 1e-9

@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     runner.start()
-    stop.wait()
+    while not stop.wait(0.2):  # a timed wait, so the signal handler always gets to run
+        pass
     runner.stop()
     world.close()
     session.close()
