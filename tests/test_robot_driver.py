@@ -1,0 +1,98 @@
+"""The host's robot driver against an emulated robot over real UDP: identity, telemetry, commands,
+link statistics under packet loss, and recovery after a robot reboot. Motion is checked against the
+world's ground truth."""
+import time
+
+import pytest
+
+from floorloop.host.robot_driver import RobotDriver, RobotDriverError
+from floorloop.protocol.tables import ErrorCode, ParamId
+from floorloop.protocol.transport import UdpTransport
+from floorloop.sim_bridge.cell import load_cell
+from floorloop.sim_bridge.runner import SimRunner
+from floorloop.sim_bridge.world import World
+
+CELL = load_cell()
+
+
+@pytest.fixture
+def emulated_cell():
+    world = World(CELL, ports="any")
+    runner = SimRunner(world, "driver", clock="realtime")
+    runner.start()
+    yield world, runner
+    runner.stop()
+    world.close()
+
+
+def driver_for(world, robot_id: int, key: bytes | None = None) -> RobotDriver:
+    return RobotDriver(robot_id, key or CELL.sim_robot_key(robot_id),
+                       UdpTransport(remote=world.robots[robot_id].link.address))
+
+
+def run(driver: RobotDriver, seconds: float, twist=None) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if twist is not None:
+            driver.set_twist(*twist)
+        driver.poll(0.05)
+
+
+def test_connect_drive_and_read_back(emulated_cell):
+    world, runner = emulated_cell
+    driver = driver_for(world, 1)
+    identity = driver.connect()
+    assert identity.robot_id == 1 and identity.boot_count >= 1
+    start_x = world.robots[1].body.pose.x_m
+    run(driver, 1.0, twist=(0.15, 0.0))
+    moved = runner.control("truth", {})["robots"][1]["x_m"] - start_x
+    assert driver.telemetry is not None and driver.telemetry.state == 1  # DRIVING
+    print(f"driver: moved {moved:.3f} m in ground truth, telemetry odometry x {driver.telemetry.pose_x_m:.3f} m, "
+          f"median RTT {driver.stats.median_rtt_s * 1000:.2f} ms over {len(driver.stats.rtt_samples_s)} pings")
+    assert 0.1 < moved < 0.2
+    driver.stop()
+    assert driver.set_param(ParamId.TELEMETRY_RATE_HZ, 10.0) == 10.0
+    assert driver.get_param(ParamId.TELEMETRY_RATE_HZ) == 10.0
+    with pytest.raises(RobotDriverError, match="INVALID_PARAM_VALUE"):
+        driver.set_param(ParamId.WHEEL_RADIUS_M, 5.0)
+    driver.estop()
+    run(driver, 0.2, twist=(0.15, 0.0))
+    assert driver.last_refusal is not None and driver.last_refusal.reason == ErrorCode.ESTOP_LATCHED
+    assert driver.set_param(ParamId.PID_KP, 0.02) == pytest.approx(0.02)  # configuring still works
+    driver.clear_estop()
+    driver.transport.close()
+
+
+def test_wrong_key_and_wrong_robot_are_refused(emulated_cell):
+    world, _ = emulated_cell
+    with pytest.raises(RobotDriverError, match="did not answer"):
+        driver_for(world, 2, key=bytes(32)).connect(timeout_s=0.6)
+    impostor = RobotDriver(5, CELL.sim_robot_key(2), UdpTransport(remote=world.robots[2].link.address))
+    with pytest.raises(RobotDriverError):
+        impostor.connect(timeout_s=0.6)
+
+
+def test_link_statistics_see_packet_loss(emulated_cell):
+    world, runner = emulated_cell
+    driver = driver_for(world, 0)
+    driver.connect()
+    runner.control("fault", {}, b'{"kind": "link", "robot_id": 0, "loss": 0.2}')
+    run(driver, 3.0)
+    loss = driver.stats.ping_loss
+    print(f"20 % loss each way: {driver.stats.pings_sent} pings, round-trip loss {loss:.2f} (expected 1 - 0.8^2 = 0.36), "
+          f"{driver.stats.robot_frames_missed} robot frames missed")
+    assert 0.2 < loss < 0.55
+    assert driver.stats.robot_frames_missed > 0
+
+
+def test_recovers_after_the_robot_reboots(emulated_cell):
+    world, runner = emulated_cell
+    driver = driver_for(world, 2)
+    first = driver.connect()
+    run(driver, 0.3)
+    runner.control("fault", {}, b'{"kind": "reboot", "robot_id": 2}')
+    run(driver, 1.0)  # the heartbeat is refused as replayed; the driver skips ahead and asks again
+    assert driver.reboots_seen == 1 and driver.identity.boot_count == first.boot_count + 1
+    start_x = world.robots[2].body.pose.x_m
+    run(driver, 0.8, twist=(0.15, 0.0))
+    assert runner.control("truth", {})["robots"][2]["x_m"] - start_x > 0.05
