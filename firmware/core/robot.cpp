@@ -87,16 +87,33 @@ bool Robot::persist(const Config& stored) {
 }
 
 // SPEC.md 4: before acting on a timestamp above the stored mark, move the mark a reserve ahead.
+// The new mark counts only once it is in flash: after a failed write nothing above the old one is
+// acted on, so no frame accepted now can be replayed after a reboot.
 bool Robot::keep_rx_mark_ahead(uint64_t timestamp) {
   if (timestamp <= stored_.rx_replay_mark) return true;
-  stored_.rx_replay_mark = timestamp + proto::kReplayReserve;
-  active_.rx_replay_mark = stored_.rx_replay_mark;
-  return persist(stored_);
+  Config next = stored_;
+  next.rx_replay_mark = timestamp + proto::kReplayReserve;
+  if (!persist(next)) return false;
+  stored_.rx_replay_mark = active_.rx_replay_mark = next.rx_replay_mark;
+  return true;
+}
+
+// The same for the robot's own transmit counter: a signed frame goes out only under a stored mark.
+bool Robot::keep_tx_mark_ahead(uint64_t counter) {
+  if (counter <= stored_.tx_counter_mark) return true;
+  Config next = stored_;
+  next.tx_counter_mark = counter + proto::kReplayReserve;
+  if (!persist(next)) return false;
+  stored_.tx_counter_mark = active_.tx_counter_mark = next.tx_counter_mark;
+  return true;
 }
 
 // ------------------------------------------------------------------------------------ receiving
 
 void Robot::handle_packet(const uint8_t* data, size_t len, const PeerAddress& from) {
+  // Frames addressed to other robots are dropped before decoding: they must not touch the
+  // freshness state (a corrupted robot_id byte is then just a lost frame).
+  if (len > 7 && data[7] != active_.robot_id && data[7] != proto::kBroadcastRobotId) return;
   proto::FrameView view;
   const Error error = proto::decode_frame(data, len, active_.has_key ? &key_ : nullptr, &replay_, &view);
   // Frames for other robots are dropped silently; broadcast is for DISCOVER only.
@@ -135,8 +152,9 @@ void Robot::dispatch(const proto::FrameView& view, const PeerAddress& from) {
       identity.protocol_version = proto::kProtocolVersion;
       identity.capabilities = kCapabilities;
       identity.boot_count = active_.boot_count;
-      identity.set_uptime_s(static_cast<double>(hal_.now_us() - boot_us_) * 1e-6);
-      send(identity, from, active_.has_key);
+      identity.uptime_s_raw = uptime_ms();
+      // Signed only when asked signed: an unsigned broadcast must not spend the transmit counter.
+      send(identity, from, view.is_signed);
       return;
     }
     case proto::Ping::kId: {
@@ -145,7 +163,7 @@ void Robot::dispatch(const proto::FrameView& view, const PeerAddress& from) {
       proto::Pong pong;
       pong.nonce = ping.nonce;
       pong.sent_time_s_raw = ping.sent_time_s_raw;
-      pong.set_uptime_s(static_cast<double>(hal_.now_us() - boot_us_) * 1e-6);
+      pong.uptime_s_raw = uptime_ms();
       send(pong, from, view.is_signed);
       return;
     }
@@ -172,6 +190,9 @@ void Robot::dispatch(const proto::FrameView& view, const PeerAddress& from) {
     case proto::Estop::kId:
       estop_latched_ = true;
       motion_active_ = false;
+      hal_.set_motor_duty(0.0f, 0.0f);  // now, not at the next control step
+      left_.pid.reset(left_.speed.speed_rad_s());
+      right_.pid.reset(right_.speed.speed_rad_s());
       reply_ack(view, from);
       return;
     case proto::ClearEstop::kId:
@@ -252,7 +273,10 @@ void Robot::run_control(uint64_t now_us, float dt_s) {
   const float rad_per_count = 2.0f * kPi / param(ParamId::kEncoderCountsPerRev);
   for (int i = 0; i < 2; ++i) {
     wheels[i]->speed.update(counts[i], now_us);
-    delta_rad[i] = static_cast<float>(counts[i] - wheels[i]->last_count) * rad_per_count;
+    // Modulo 2^32: the counts wrap, and signed overflow would be undefined.
+    const int32_t delta = static_cast<int32_t>(static_cast<uint32_t>(counts[i]) -
+                                               static_cast<uint32_t>(wheels[i]->last_count));
+    delta_rad[i] = static_cast<float>(delta) * rad_per_count;
     wheels[i]->last_count = counts[i];
   }
   odometry_.update(delta_rad[0], delta_rad[1], geometry_);
@@ -316,12 +340,8 @@ void Robot::send(const Message& message, const PeerAddress& to, bool sign) {
   uint8_t frame[proto::kMaxFrameSize];
   proto::Signing signing{&key_, kRobotLinkId, 0};
   if (sign && active_.has_key) {
+    if (!keep_tx_mark_ahead(tx_counter_ + 1)) return;  // STORAGE_ERROR is in the fault flags
     tx_counter_ += 1;
-    if (tx_counter_ > stored_.tx_counter_mark) {  // SPEC.md 4: the transmit counter survives reboots too
-      stored_.tx_counter_mark = tx_counter_ + proto::kReplayReserve;
-      active_.tx_counter_mark = stored_.tx_counter_mark;
-      persist(stored_);
-    }
     signing.timestamp = tx_counter_;
   }
   const size_t size = proto::encode_frame(message, active_.robot_id, tx_seq_, sign && active_.has_key ? &signing : nullptr,
@@ -359,7 +379,7 @@ void Robot::reply_param(uint16_t param_id, const PeerAddress& to) {
 
 void Robot::send_telemetry(uint64_t now_us) {
   proto::Telemetry t;
-  t.set_uptime_s(static_cast<double>(now_us - boot_us_) * 1e-6);
+  t.uptime_s_raw = uptime_ms();
   t.encoder_left = left_.last_count;
   t.encoder_right = right_.last_count;
   t.set_measured_left_rad_s(left_.speed.speed_rad_s());

@@ -70,6 +70,8 @@ class Robot {
   void send_telemetry(uint64_t now_us);
   bool persist(const Config& stored);
   bool keep_rx_mark_ahead(uint64_t timestamp);
+  bool keep_tx_mark_ahead(uint64_t counter);
+  uint32_t uptime_ms() { return static_cast<uint32_t>((hal_.now_us() - boot_us_) / 1000); }
 
   template <class Message>
   void send(const Message& message, const PeerAddress& to, bool sign);

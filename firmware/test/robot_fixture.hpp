@@ -77,8 +77,8 @@ class RobotTest : public ::testing::Test {
       now_us_ += 1000;
       left_.step(hal.duty_left, 0.001f);
       right_.step(hal.duty_right, 0.001f);
-      hal.encoder_left = left_.encoder_count();
-      hal.encoder_right = right_.encoder_count();
+      hal.encoder_left = static_cast<int32_t>(static_cast<uint32_t>(left_.encoder_count()) + encoder_offset_);
+      hal.encoder_right = static_cast<int32_t>(static_cast<uint32_t>(right_.encoder_count()) + encoder_offset_);
       hal.set_time_us(now_us_);
       sim_.robot().step();
     }
@@ -132,6 +132,7 @@ class RobotTest : public ::testing::Test {
   proto::ReplayWindow robot_stream_;
   std::vector<std::vector<uint8_t>> reply_bytes_;
   uint64_t now_us_ = 0;
+  uint32_t encoder_offset_ = 0;  // where the encoders' counts start (to cross the int32 wrap)
   uint64_t timestamp_ = 1000;
   uint16_t seq_ = 0;
 };

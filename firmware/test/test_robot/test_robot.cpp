@@ -186,22 +186,61 @@ TEST_F(RobotTest, LowBatteryStopsAndRefusesMotion) {
 
 TEST_F(RobotTest, GarbageFloodNeverMovesAndGenuineFramesStillWork) {
   uint32_t state = 12345;
+  const auto next = [&state] { return state = state * 1664525u + 1013904223u; };
   for (int i = 0; i < 20000; ++i) {
-    uint8_t junk[64];
-    const size_t n = (state >> 8) % sizeof junk;
-    for (size_t j = 0; j < n; ++j) {
-      state = state * 1664525u + 1013904223u;
-      junk[j] = static_cast<uint8_t>(state >> 24);
+    if (i % 2 == 0) {  // intact but unsigned motion: answerable (AUTH_REQUIRED), so NACKed
+      send(twist(0.2f, 0.0f, 1.0f), /*sign=*/false);
+      continue;
     }
-    if (n > 0) junk[0] = proto::kMagic;
+    uint8_t junk[64];
+    const size_t n = 1 + (next() >> 8) % (sizeof junk - 1);
+    for (size_t j = 0; j < n; ++j) junk[j] = static_cast<uint8_t>(next() >> 24);
+    junk[0] = proto::kMagic;
     sim_.robot().handle_packet(junk, n, kHost);
   }
   run_for(0.01);
   EXPECT_EQ(sim_.hal().duty_left, 0.0f);
-  EXPECT_LE(replies_of(proto::Nack::kId).size(), 21u) << "NACKs are rate limited";
+  // The bucket starts full (20) and no time passed during the flood: exactly 20 answers.
+  EXPECT_EQ(replies_of(proto::Nack::kId).size(), 20u) << "NACKs are rate limited";
   send(twist(0.2f, 0.0f, 1.0f));
   run_for(0.05);
   EXPECT_NE(sim_.hal().duty_left, 0.0f);
+}
+
+TEST_F(RobotTest, NothingIsActedOnWhileTheReplayMarkCannotBeStored) {
+  sim_.hal().storage_fails = true;
+  send(twist(0.2f, 0.0f, 1.0f));
+  run_for(0.05);
+  EXPECT_EQ(sim_.hal().duty_left, 0.0f) << "acted on a frame whose replay mark is not in flash";
+  EXPECT_TRUE(sim_.robot().fault_flags() & proto::fault::kStorageError);
+  EXPECT_TRUE(replies().empty()) << "a signed answer needs a stored transmit mark too";
+  sim_.hal().storage_fails = false;
+  send(twist(0.2f, 0.0f, 1.0f));
+  run_for(0.05);
+  EXPECT_NE(sim_.hal().duty_left, 0.0f);
+}
+
+TEST_F(RobotTest, EmergencyStopCutsTheMotorsAtOnce) {
+  send(twist(0.3f, 0.0f, 1.0f));
+  run_for(0.3);
+  ASSERT_NE(sim_.hal().duty_left, 0.0f);
+  send(proto::Estop{});  // no control step in between
+  EXPECT_EQ(sim_.hal().duty_left, 0.0f);
+  EXPECT_EQ(sim_.hal().duty_right, 0.0f);
+}
+
+TEST_F(RobotTest, EncoderCountsMayWrap) {
+  encoder_offset_ = 2147483647u - 1000u;  // about a quarter second of driving below INT32_MAX
+  run_for(0.001);
+  sim_.boot();
+  timestamp_ = sim_.robot().config().rx_replay_mark;
+  for (int i = 0; i < 10; ++i) {
+    send(twist(0.2f, 0.0f, 1.0f));
+    run_for(0.1);
+  }
+  EXPECT_LT(sim_.hal().encoder_left, 0) << "the count has wrapped";
+  EXPECT_GT(sim_.robot().pose().x_m, 0.1f);
+  EXPECT_LT(sim_.robot().pose().x_m, 0.3f);
 }
 
 TEST(ConfigTest, RoundTripAndCorruption) {
