@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from floorloop.protocol import ErrorCode, ProtocolError, ReplayWindow, Sender, decode_frame
+from floorloop.protocol import ErrorCode, ProtocolError, ReplayWindow, Sender, decode_frame, replay_floor
 from floorloop.protocol.messages import (Ack, ClearEstop, Discover, Estop, GetParam, Identity, Nack, ParamValue, Ping,
                                          Pong, SetParam, SetTwist, SetWheelSpeeds, Stop, Telemetry)
 from floorloop.protocol.tables import PROTOCOL_VERSION, Capability, ParamId
@@ -37,7 +37,8 @@ class LinkStats:
 
     @property
     def ping_loss(self) -> float:
-        """The share of recent round trips that did not come back (both directions count)."""
+        """The share of round trips since start that have not come back (either direction; pings still
+        in flight count as lost, so read it after a pause of a round trip or more)."""
         answered = self.pongs_received
         return 0.0 if self.pings_sent == 0 else max(0.0, 1.0 - answered / self.pings_sent)
 
@@ -129,6 +130,10 @@ class RobotDriver:
                                  timeout_s).value
 
     def _param_reply(self, request, param: ParamId, timeout_s: float) -> ParamValue:
+        # PARAM_VALUE carries no sequence number: a late answer to an earlier request must not pass
+        # for this one.
+        waiting = self._replies_by_type.get(ParamValue, [])
+        waiting[:] = [m for m in waiting if m.param_id != param]
         seq = self._send(request)
         reply = self._await((ParamValue, Nack), timeout_s,
                             lambda m: m.param_id == param if isinstance(m, ParamValue) else m.nacked_seq == seq)
@@ -176,7 +181,8 @@ class RobotDriver:
         except ProtocolError:
             self.stats.frames_rejected += 1
             return
-        if frame.robot_id != self.robot_id:
+        if frame.robot_id != self.robot_id or not frame.signed:
+            # A keyed robot signs everything; unsigned IDENTITY, PONG or NACK could come from anyone.
             self.stats.frames_rejected += 1
             return
         self.stats.frames_received += 1
@@ -199,9 +205,10 @@ class RobotDriver:
             self._check_identity(message)
         if isinstance(message, Nack):
             self.last_refusal = message
-        if isinstance(message, Nack) and message.reason == ErrorCode.REPLAYED and frame.signed:
+        floor = replay_floor(frame)
+        if floor is not None:
             # The robot rebooted and its floor is above our stream: continue above it, and ask who it is.
-            self.sender.skip_past(message.detail)
+            self.sender.skip_past(floor)
             self._send(Discover(nonce=0))
         if isinstance(message, AWAITED):
             waiting = self._replies_by_type.setdefault(type(message), [])

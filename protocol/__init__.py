@@ -2,11 +2,11 @@
 from . import messages
 from .errors import ProtocolError
 from .frame import (BROADCAST_ROBOT_ID, KEY_SIZE, MAX_FRAME_SIZE, Frame, ReplayWindow, Sender,
-                    decode_frame, encode_frame)
+                    decode_frame, encode_frame, replay_floor)
 from .tables import PARAMS, Capability, ErrorCode, Fault, ParamId, RobotState
 
 __all__ = [
     "BROADCAST_ROBOT_ID", "KEY_SIZE", "MAX_FRAME_SIZE", "Capability", "ErrorCode", "Fault", "Frame",
     "PARAMS", "ParamId", "ProtocolError", "ReplayWindow", "RobotState", "Sender", "decode_frame",
-    "encode_frame", "messages",
+    "encode_frame", "messages", "replay_floor",
 ]

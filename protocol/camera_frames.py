@@ -110,10 +110,27 @@ def decode_frame(data: bytes) -> CameraFrame:
             raise FrameFormatError(f"raw payload of {size} bytes for {width} x {height} px")
         image = np.frombuffer(payload, dtype=np.uint8).reshape(height, width).copy()
     else:
+        if jpeg_size(payload) != (width, height):  # before decoding: the JPEG sets what imdecode allocates
+            raise FrameFormatError(f"the JPEG payload is not a {width} x {height} px image")
         image = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
         if image is None or image.shape != (height, width):
             raise FrameFormatError(f"the JPEG payload is not a {width} x {height} px image")
     return CameraFrame(camera, frame_id, timestamp_s, image, Encoding(encoding))
+
+
+def jpeg_size(data) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's start-of-frame segment, or None when there is none."""
+    data = bytes(data)
+    at = 2 if data[:2] == b"\xff\xd8" else len(data)
+    while at + 9 <= len(data):
+        if data[at] != 0xFF:
+            return None
+        marker = data[at + 1]
+        length = int.from_bytes(data[at + 2:at + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # SOF0-SOF15
+            return int.from_bytes(data[at + 7:at + 9], "big"), int.from_bytes(data[at + 5:at + 7], "big")
+        at += 2 + length
+    return None
 
 
 def _camera_name(field: bytes) -> str:

@@ -10,7 +10,7 @@ from functools import lru_cache
 
 from .crc import crc16
 from .errors import ProtocolError
-from .messages import MESSAGES_BY_ID
+from .messages import MESSAGES_BY_ID, Nack
 from .payload import Message, integer_wire_values
 from .tables import PROTOCOL_VERSION, ErrorCode
 
@@ -178,6 +178,15 @@ def decode_wire_values(data: bytes, key: bytes | None = None) -> tuple[Frame, li
     """decode_frame without freshness, with the payload's raw values as integers (for differential tests)."""
     frame, raw = _decode_checked(data, key, None)
     return frame, integer_wire_values(raw)
+
+
+def replay_floor(frame: Frame) -> int | None:
+    """The freshness floor a signed NACK(REPLAYED) reports (SPEC.md 4), to continue a stream above it;
+    None for any other frame: an unsigned NACK's detail must not be acted on (SPEC.md 3)."""
+    message = frame.message
+    if frame.signed and message.MSG_ID == Nack.MSG_ID and message.reason == ErrorCode.REPLAYED:
+        return min(message.detail, TIMESTAMP_MAX - 1)
+    return None
 
 
 def host_clock_timestamp() -> int:

@@ -24,7 +24,7 @@ class Discover(Message):
 
 @dataclass(frozen=True)
 class Identity(Message):
-    """Who the robot is. Sent in answer to DISCOVER, and once after boot."""
+    """Who the robot is, in answer to DISCOVER (signed when the DISCOVER was)."""
 
     nonce: int = 0
     robot_id: int = 0

@@ -65,8 +65,8 @@ class Message:
         for field in self.FIELDS:
             value = getattr(self, field.name)
             if field.type == "char":
-                data = value.encode("ascii", "replace") if isinstance(value, str) else bytes(value)
-                if len(data) > field.raw_max or any(b < 0x20 or b > 0x7E for b in data):
+                data = value.encode("utf-8") if isinstance(value, str) else bytes(value)
+                if len(data) > field.raw_max or any(b < 0x20 or b > 0x7E for b in data):  # not ASCII too
                     raise _out_of_range(type(self), field, value)
                 raw.append(data)
             elif field.type == "f32":

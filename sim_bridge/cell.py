@@ -66,11 +66,9 @@ class RobotSpec:
     heading_rad: float
     body_size_m: float
     height_m: float
-    mass_kg: float
     wheel_radius_m: float
     wheelbase_m: float
     encoder_counts_per_rev: int
-    gear_ratio: float
     motor_no_load_speed_rad_s: float
     motor_time_constant_s: float
     motor_stiction_duty: float

@@ -7,6 +7,7 @@ import os
 import tty
 
 CAN_ACK = b"\r"
+EXTENDED_ID_FLAG = 1 << 31
 CAN_NAK = b"\a"
 
 
@@ -51,7 +52,8 @@ class SlcanAdapter:
         return self.pty.path
 
     def poll(self) -> list[tuple[int, bytes]]:
-        """The data frames the client sent since the last poll: (identifier, data)."""
+        """The data frames the client sent since the last poll: (identifier, data); an extended
+        (29-bit) identifier comes back with bit 31 set so it never equals an 11-bit one."""
         frames = []
         self._line += self.pty.read()
         while b"\r" in self._line:
@@ -109,4 +111,6 @@ def _parse_frame(line: str) -> tuple[int, bytes] | None:
         data = bytes.fromhex(line[2 + id_digits:])
     except (ValueError, IndexError):
         return None
+    if line[0] == "T":
+        can_id |= EXTENDED_ID_FLAG
     return (can_id, data) if len(data) == dlc <= 8 else None

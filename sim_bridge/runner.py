@@ -24,6 +24,8 @@ from .cameras import EmulatedCameras
 from .world import World
 
 STATE_PERIOD_S = 0.05
+MAX_STEPS_PER_QUERY = 100_000  # 100 s of sim time: a query must not freeze the sim
+MAX_STEPS_PER_TICK = 50
 
 
 def zenoh_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = ()) -> zenoh.Config:
@@ -76,15 +78,20 @@ class SimRunner:
                 if not self.paused:
                     self.world.step(self._steps_due())
                 self._publish()
-            time.sleep(0.0005 if self.clock == "realtime" else 0.0)
+            time.sleep(0.0005 if self.clock == "realtime" or self.paused else 0.0)
 
     def _steps_due(self) -> int:
         if self.clock == "lockstep":
             return 10
         wall0, sim0 = self._anchor
         target = sim0 + (time.monotonic() - wall0) * self.speed_factor
-        # Bounded, so a stall of the host process does not become a burst of physics.
-        return max(0, min(50, int((target - self.world.time_s) / self.world.dt_s)))
+        due = int((target - self.world.time_s) / self.world.dt_s)
+        if due > MAX_STEPS_PER_TICK:
+            # Fallen behind (the process stalled): give up the backlog rather than race to catch
+            # up, which UDP hosts would see as a robot on fast-forward.
+            self._anchor = (time.monotonic(), self.world.time_s + MAX_STEPS_PER_TICK * self.world.dt_s)
+            return MAX_STEPS_PER_TICK
+        return max(0, due)
 
     def _re_anchor(self) -> None:
         self._anchor = (time.monotonic(), self.world.time_s)
@@ -111,7 +118,7 @@ class SimRunner:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
             reply = self.control(verb, params, payload)
-        except (KeyError, ValueError, TypeError) as error:
+        except Exception as error:  # a bad query gets an answer, and the sim runs on
             reply = {"ok": False, "error": f"{type(error).__name__}: {error}"}
         # The concrete key, not the query's (maybe wildcard) one: a get() consolidates replies by
         # key, and several shards answering floorloop/*/sim/... must stay apart.
@@ -125,7 +132,10 @@ class SimRunner:
                 self.paused = False
                 self._re_anchor()
             elif verb == "step":
-                self.world.step(int(params.get("n", 1)))
+                steps = int(params.get("n", 1))
+                if not 1 <= steps <= MAX_STEPS_PER_QUERY:
+                    raise ValueError(f"n must be in 1..{MAX_STEPS_PER_QUERY}")
+                self.world.step(steps)
                 self._re_anchor()
             elif verb == "reset":
                 self.world.reset()

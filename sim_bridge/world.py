@@ -116,8 +116,10 @@ class World:
         self.robots = {spec.id: SimRobot(spec, cell.sim_robot_key(spec.id), rngs[spec.id],
                                          self._udp_address(spec, ports))
                        for spec in cell.robots}
-        self._scheduled: list[tuple[float, int, dict]] = []  # (at_s, order, fault)
+        self._scheduled: list[tuple[float, int, dict]] = []  # (at_s, order, fault), still to come
+        self._script: list[tuple[float, int, dict]] = []  # everything scheduled, for reset()
         self._schedule_order = 0
+        self.collisions = 0
         self.can_adapter = SlcanAdapter() if serial else None
         if serial:
             for robot in self.robots.values():
@@ -133,8 +135,10 @@ class World:
         """Back to time 0 with the same seed: the same run can be repeated; endpoints stay."""
         self.time_s, self.steps = 0.0, 0
         self.events.clear()
-        self._scheduled.clear()
+        self._scheduled = list(self._script)
+        heapq.heapify(self._scheduled)
         self.host_replies.clear()
+        self.collisions = 0
         for rid, rng in self._robot_rngs().items():
             self.robots[rid].reset(rng)
 
@@ -143,7 +147,7 @@ class World:
             robot.serve_console()
         by_id = {can_id(rid, to_robot=True): robot for rid, robot in self.robots.items()}
         for identifier, data in self.can_adapter.poll():
-            robot = by_id.get(identifier)
+            robot = by_id.get(identifier)  # extended-id frames never match: SPEC.md 9 uses 11-bit ids
             if robot is None:
                 continue  # another node's traffic on the bus
             try:
@@ -176,7 +180,9 @@ class World:
             for rid, pose in proposed.items():
                 self._move_or_collide(self.robots[rid], pose)
             for rid, robot in self.robots.items():
-                self.host_replies += [(rid, data, peer) for data, peer in robot.link.flush(now)]
+                sent = robot.link.flush(now)
+                if robot.link.sock is None:  # scripted hosts read them here; with sockets, hosts do
+                    self.host_replies += [(rid, data, peer) for data, peer in sent]
             if self.can_adapter is not None and self.steps % SERIAL_POLL_STEPS == 0:
                 self._serve_serial()
             self.steps += 1
@@ -188,6 +194,7 @@ class World:
     def _move_or_collide(self, robot: SimRobot, pose: Pose) -> None:
         touching = self._contacts(robot, pose)
         for name in touching - robot.in_contact_with:
+            self.collisions += 1
             self.events.append(Event(self.time_s, "collision", robot.spec.id,
                                      {"with": name, "x_m": pose.x_m, "y_m": pose.y_m}))
         # A contact lasts until the robot has backed off a little: pushing on does not count again.
@@ -226,6 +233,8 @@ class World:
         kinds of registered fault_handlers, by prefix (camera_...: see cameras.py).
         """
         kind = fault["kind"]
+        if not isinstance(kind, str):
+            raise ValueError(f"a fault's kind is a name, not {kind!r}")
         handler = self.fault_handlers.get(kind.split("_", 1)[0])
         if handler is not None:  # devices other than robots (cameras) register their own kinds
             handler(fault)
@@ -245,6 +254,8 @@ class World:
             battery = robot.body.battery
             battery.charge_ah = float(fault["state_of_charge"]) * battery.spec.battery_capacity_ah
         elif kind == "wheel_stall":
+            if fault["wheel"] not in robot.stall_until_s:
+                raise ValueError(f"wheel is left or right, not {fault['wheel']!r}")
             robot.stall_until_s[fault["wheel"]] = self.time_s + float(fault["duration_s"])
         else:
             raise ValueError(f"unknown fault kind {kind!r}")
@@ -252,8 +263,9 @@ class World:
                                  {"fault": kind, **{k: v for k, v in fault.items() if k not in ("kind", "robot_id")}}))
 
     def schedule_fault(self, at_s: float, fault: dict) -> None:
-        """A fault to inject when sim time reaches at_s (fault scripts)."""
+        """A fault to inject when sim time reaches at_s (fault scripts); reset() schedules it again."""
         self._schedule_order += 1
+        self._script.append((at_s, self._schedule_order, fault))
         heapq.heappush(self._scheduled, (at_s, self._schedule_order, fault))
 
     def inject_packet(self, robot_id: int, data: bytes, peer: Peer) -> None:
@@ -272,7 +284,7 @@ class World:
                 "duty": list(r.duty), "battery_v": r.body.battery.voltage_v,
                 "udp": "%s:%d" % r.link.address if r.link.address else None,
             } for rid, r in self.robots.items()],
-            "collisions": sum(1 for e in self.events if e.kind == "collision"),
+            "collisions": self.collisions,
         }
 
     def close(self) -> None:

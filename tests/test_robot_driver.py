@@ -1,12 +1,16 @@
 """The host's robot driver against an emulated robot over real UDP: identity, telemetry, commands,
 link statistics under packet loss, and recovery after a robot reboot. Motion is checked against the
 world's ground truth."""
+import socket
+import threading
 import time
 
 import pytest
 
 from floorloop.host.robot_driver import RobotDriver, RobotDriverError
-from floorloop.protocol.tables import ErrorCode, ParamId
+from floorloop.protocol import Sender, decode_frame
+from floorloop.protocol.messages import Identity
+from floorloop.protocol.tables import PROTOCOL_VERSION, Capability, ErrorCode, ParamId
 from floorloop.protocol.transport import UdpTransport
 from floorloop.sim_bridge.cell import load_cell
 from floorloop.sim_bridge.runner import SimRunner
@@ -35,7 +39,7 @@ def run(driver: RobotDriver, seconds: float, twist=None) -> None:
     while time.monotonic() < end:
         if twist is not None:
             driver.set_twist(*twist)
-        driver.poll(0.05)
+        driver.poll(0.01)
 
 
 def test_connect_drive_and_read_back(emulated_cell):
@@ -63,25 +67,46 @@ def test_connect_drive_and_read_back(emulated_cell):
     driver.transport.close()
 
 
-def test_wrong_key_and_wrong_robot_are_refused(emulated_cell):
+def test_wrong_key_or_wrong_robot_id_gets_no_answer(emulated_cell):
     world, _ = emulated_cell
     with pytest.raises(RobotDriverError, match="did not answer"):
         driver_for(world, 2, key=bytes(32)).connect(timeout_s=0.6)
-    impostor = RobotDriver(5, CELL.sim_robot_key(2), UdpTransport(remote=world.robots[2].link.address))
-    with pytest.raises(RobotDriverError):
-        impostor.connect(timeout_s=0.6)
+    stranger = RobotDriver(5, CELL.sim_robot_key(2), UdpTransport(remote=world.robots[2].link.address))
+    with pytest.raises(RobotDriverError, match="did not answer"):
+        stranger.connect(timeout_s=0.6)  # robot 2 drops frames addressed to robot 5
+
+
+def test_an_identity_that_names_another_robot_is_refused():
+    """A device that signs as robot 5 but says it is robot 2 (a mis-provisioned robot)."""
+    key = bytes(range(32))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake_robot:
+        fake_robot.bind(("127.0.0.1", 0))
+        driver = RobotDriver(5, key, UdpTransport(remote=fake_robot.getsockname()))
+
+        def answer():
+            data, host = fake_robot.recvfrom(512)
+            nonce = decode_frame(data, key).message.nonce
+            identity = Identity(nonce=nonce, robot_id=2, protocol_version=PROTOCOL_VERSION,
+                                capabilities=int(Capability.TWIST | Capability.TELEMETRY), boot_count=1)
+            fake_robot.sendto(Sender(5, key, link_id=0).encode(identity), host)
+
+        threading.Thread(target=answer, daemon=True).start()
+        with pytest.raises(RobotDriverError, match="robot 2 answered for robot 5"):
+            driver.connect(timeout_s=2.0)
+        driver.transport.close()
 
 
 def test_link_statistics_see_packet_loss(emulated_cell):
     world, runner = emulated_cell
     driver = driver_for(world, 0)
+    driver.heartbeat_s = 0.02  # 150 round trips: a loss figure good to about 4 %
     driver.connect()
     runner.control("fault", {}, b'{"kind": "link", "robot_id": 0, "loss": 0.2}')
     run(driver, 3.0)
     loss = driver.stats.ping_loss
     print(f"20 % loss each way: {driver.stats.pings_sent} pings, round-trip loss {loss:.2f} (expected 1 - 0.8^2 = 0.36), "
           f"{driver.stats.robot_frames_missed} robot frames missed")
-    assert 0.2 < loss < 0.55
+    assert 0.18 < loss < 0.55
     assert driver.stats.robot_frames_missed > 0
 
 

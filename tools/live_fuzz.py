@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from floorloop.host.secrets import SecretsError, load_secrets
-from floorloop.protocol import ProtocolError, ReplayWindow, Sender, decode_frame, encode_frame
-from floorloop.protocol.messages import (MESSAGES_BY_ID, Ack, Discover, GetParam, Nack, ParamValue, Ping, Pong,
-                                         Stop, Telemetry)
+from floorloop.protocol import ProtocolError, ReplayWindow, Sender, decode_frame, encode_frame, replay_floor
+from floorloop.protocol.messages import (MESSAGES_BY_ID, Ack, Discover, GetParam, ParamValue, Ping, Pong, Stop,
+                                         Telemetry)
 from floorloop.protocol.tables import RobotState
 from floorloop.protocol.transport import UdpTransport
 
@@ -49,6 +49,7 @@ def random_message(rng: random.Random, cls):
 class Batch:
     cases: list[bytes] = field(default_factory=list)
     valid_param_requests: int = 0
+    valid_stops: int = 0  # with --allow-motion: their ACKs are expected
 
 
 class LiveFuzzer:
@@ -98,6 +99,8 @@ class LiveFuzzer:
         if cls in self.safe and choice < 0.4:
             if cls is GetParam:
                 batch.valid_param_requests += 1
+            if cls is Stop:
+                batch.valid_stops += 1
             self.genuine.append(frame)
             return frame
         return self.mutate(frame)
@@ -126,7 +129,9 @@ class LiveFuzzer:
                 problems.append(f"robot sent a frame we cannot decode: {error}")
                 continue
             if isinstance(reply, Ack):
-                problems.append(f"robot acknowledged a mutated command (msg_id {reply.acked_msg_id})")
+                batch.valid_stops -= 1
+                if batch.valid_stops < 0:
+                    problems.append(f"robot acknowledged a mutated command (msg_id {reply.acked_msg_id})")
             elif isinstance(reply, ParamValue):
                 batch.valid_param_requests -= 1
                 if batch.valid_param_requests < 0:
@@ -145,11 +150,12 @@ class LiveFuzzer:
                 if data is None:
                     break
                 try:
-                    reply = decode_frame(data, self.key, self.replies).message
+                    frame = decode_frame(data, self.key, self.replies)
                 except ProtocolError:
                     continue
-                if isinstance(reply, Nack):
-                    self.sender.skip_past(reply.detail)  # robot rebooted: continue above its floor
+                if (floor := replay_floor(frame)) is not None:
+                    self.sender.skip_past(floor)  # robot rebooted: continue above its floor
+                reply = frame.message
                 if isinstance(reply, Pong) and reply.nonce == nonce:
                     return True
         return False

@@ -1,5 +1,5 @@
-"""The smoke demo until the emulated cell lands: the host's Python codec talks over UDP on loopback to
-a robot endpoint that decodes and answers with the C++ codec (the firmware's codec, through its C ABI).
+"""The codec round trip of the demo: the host's Python codec talks over UDP on loopback to an endpoint
+that decodes and answers with the C++ codec (the firmware's codec, through its C ABI).
 
 It sends a signed PING, a SET_TWIST, a STOP, a replayed frame and a forged one, and prints what the
 C++ side made of each and what came back.
@@ -19,7 +19,8 @@ KEY = bytes(range(32))  # a demo key; real keys come from the secrets file
 
 
 def serve_robot(sock: socket.socket, codec: NativeCodec, stop: threading.Event, log: list[str]) -> None:
-    """A robot's receive loop, reduced to the codec: decode with freshness, answer PONG, ACK or NACK."""
+    """A robot's receive loop, reduced to the codec: decode with freshness; answer PING with PONG,
+    STOP with ACK, accepted motion with nothing (SPEC.md 8), refusals with NACK."""
     replay = codec.replay_window()
     seq = 0
     timestamp = 1
@@ -34,10 +35,14 @@ def serve_robot(sock: socket.socket, codec: NativeCodec, stop: threading.Event, 
         if decoded.error == ErrorCode.OK and decoded.msg_id == Ping.MSG_ID:
             nonce, sent_time_raw = decoded.values
             reply = (Pong.MSG_ID, [nonce, sent_time_raw, 1234])
+        elif decoded.error == ErrorCode.OK and decoded.msg_id == SetTwist.MSG_ID:
+            continue
         elif decoded.error == ErrorCode.OK:
             reply = (Ack.MSG_ID, [decoded.msg_id, decoded.seq])
         elif decoded.error in (ErrorCode.REPLAYED, ErrorCode.BAD_TAG, ErrorCode.OUT_OF_RANGE):
-            reply = (Nack.MSG_ID, [decoded.msg_id, decoded.seq, int(decoded.error), 0])
+            # detail: the floor a REPLAYED sender must continue above (here, no reboot: the stream's own).
+            floor = decoded.timestamp if decoded.error == ErrorCode.REPLAYED else 0
+            reply = (Nack.MSG_ID, [decoded.msg_id, decoded.seq, int(decoded.error), floor])
         else:
             continue
         sock.sendto(codec.encode(*reply, robot_id=ROBOT_ID, seq=seq, key=KEY, timestamp=timestamp), host)
@@ -62,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     twist = sender.encode(SetTwist(linear_m_s=0.2, angular_rad_s=0.5, lifetime_s=0.3))
     steps = [
         ("signed PING", ping, Pong),
-        ("SET_TWIST 0.2 m/s, 0.5 rad/s", twist, Ack),
+        ("SET_TWIST 0.2 m/s, 0.5 rad/s", twist, None),  # accepted motion is not answered
         ("the same SET_TWIST again (replay)", twist, Nack),
         ("STOP signed with a wrong key", forger.encode(Stop()), Nack),
         ("STOP", sender.encode(Stop()), Ack),
@@ -73,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     for title, frame, expected in steps:
         log.clear()
         host.send(frame)
-        answer = host.receive(timeout=2.0)
+        answer = host.receive(timeout=2.0 if expected else 0.3)
         print(f"host sends {title} ({len(frame)} bytes)")
         print("\n".join(log))
         try:
@@ -82,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             reply, note = None, f"rejected: {error}"
         else:
             note = repr(reply.message) if reply else "no answer"
-        ok = reply is not None and isinstance(reply.message, expected)
+        ok = reply is None if expected is None else reply is not None and isinstance(reply.message, expected)
         failures += not ok
         print(f"  host receives {note}  [{'ok' if ok else 'UNEXPECTED'}]")
     stop.set()

@@ -2,8 +2,9 @@
 
     floorloop sim [CELL] [--json] [--clock realtime|lockstep] [--speed F] [--faults FILE] [--ports cell|any]
 
-A fault script is TOML: [[fault]] entries with at_s, kind and robot_id, plus the kind's fields
-(see World.inject_fault), e.g.  [[fault]] at_s = 5.0  kind = "link_cut"  robot_id = 1  duration_s = 2.0
+A fault script is TOML: [[fault]] entries with at_s, kind and robot_id (camera for camera faults),
+plus the kind's fields (see World.inject_fault), e.g.
+    [[fault]] at_s = 5.0  kind = "link_cut"  robot_id = 1  duration_s = 2.0
 """
 from __future__ import annotations
 
@@ -26,8 +27,9 @@ def load_fault_script(path: str) -> list[dict]:
     with open(path, "rb") as f:
         faults = tomllib.load(f).get("fault", [])
     for fault in faults:
-        if not {"at_s", "kind", "robot_id"} <= set(fault):
-            raise CellError(f"{path}: every [[fault]] needs at_s, kind and robot_id: {fault}")
+        device = "camera" if str(fault.get("kind", "")).startswith("camera_") else "robot_id"
+        if not {"at_s", "kind", device} <= set(fault):
+            raise CellError(f"{path}: every [[fault]] needs at_s, kind and {device}: {fault}")
     return faults
 
 

@@ -8,9 +8,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from floorloop.protocol import ProtocolError, ReplayWindow, Sender, decode_frame
-from floorloop.protocol.messages import Nack, Ping, Pong
-from floorloop.protocol.tables import ErrorCode
+from floorloop.protocol import ProtocolError, ReplayWindow, Sender, decode_frame, replay_floor
+from floorloop.protocol.messages import Ping, Pong
 from floorloop.protocol.transport import UdpTransport
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,12 +61,12 @@ class SignedLink:
             if (data := self.transport.receive(remaining)) is None:
                 return
             try:
-                message = decode_frame(data, self.key, self.replies).message
+                frame = decode_frame(data, self.key, self.replies)
             except ProtocolError as error:
                 raise RuntimeError(f"the robot sent a frame the host rejects: {error}") from error
-            if isinstance(message, Nack) and message.reason == ErrorCode.REPLAYED:
-                self.sender.skip_past(message.detail)  # the robot rebooted: continue above its floor
-            yield message
+            if (floor := replay_floor(frame)) is not None:
+                self.sender.skip_past(floor)  # the robot rebooted: continue above its floor
+            yield frame.message
 
     def wait_alive(self, seconds: float = 5.0) -> None:
         deadline = time.monotonic() + seconds

@@ -33,8 +33,9 @@ TEST_F(RobotTest, AnswersEverySharedVector) {
     ASSERT_EQ(proto::decode_frame(outbox[0].data.data(), outbox[0].data.size(), &host_key_, nullptr, &view),
               proto::Error::kOk) << vector.name;
     EXPECT_EQ(view.msg_id, expected) << vector.name;
-    // A PONG is signed when its PING was (SPEC.md 8); everything else a keyed robot sends is signed.
-    EXPECT_EQ(view.is_signed, vector.is_signed || strcmp(vector.message, "PING") != 0) << vector.name;
+    // PONG and IDENTITY are signed when their request was; everything else a keyed robot sends is.
+    const bool answers_in_kind = strcmp(vector.message, "PING") == 0 || strcmp(vector.message, "DISCOVER") == 0;
+    EXPECT_EQ(view.is_signed, vector.is_signed || !answers_in_kind) << vector.name;
   }
 }
 

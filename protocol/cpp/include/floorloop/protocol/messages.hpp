@@ -195,7 +195,7 @@ struct Discover {
   }
 };
 
-// Who the robot is. Sent in answer to DISCOVER, and once after boot.
+// Who the robot is, in answer to DISCOVER (signed when the DISCOVER was).
 struct Identity {
   static constexpr uint8_t kId = 2;
   static constexpr uint8_t kCrcExtra = 237;
