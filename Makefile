@@ -77,6 +77,7 @@ demo: build
 
 bench: build
 	$(PY) -m floorloop.tools.cli bench
+	$(PY) -m floorloop.sim_bridge.bench
 
 clean:
 	rm -rf $(BUILD)

@@ -29,3 +29,10 @@ def test_protocol_uses_nothing_of_ours():
         ours = {m for m in imported_modules(path)
                 if m.startswith("floorloop.") and not m.startswith("floorloop.protocol")}
         assert not ours, f"{path.relative_to(REPO)} imports {ours}"
+
+
+def test_tools_use_only_protocol_and_host():
+    """DESIGN.md: tools/ may use protocol/ and host/; the emulator's command lives in sim_bridge/."""
+    for path in (REPO / "tools").rglob("*.py"):
+        offenders = {m for m in imported_modules(path) if "sim_bridge" in m}
+        assert not offenders, f"{path.relative_to(REPO)} imports {offenders}"

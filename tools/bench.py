@@ -3,11 +3,7 @@
 Protocol codec: signed frames encoded, decoded and verified (tag and freshness) per second, for the
 Python codec and the C++ codec, against pymavlink doing the same with signed MAVLink 2 frames of a
 similar size (HIL_STATE, 56-byte payload, beside our 50-byte TELEMETRY). Best of 3 runs each.
-
-Emulated cell: the lockstep real-time factor of the default cell (3 robots with their firmware,
-1 kHz physics, cameras off) while all three drive, against the wall clock (1.0 = real time); and
-one camera's render rate on one thread, with and without JPEG, against the rate the default cell
-needs (2 cameras x 30 frames/s on one core).
+The emulated cell's benchmarks are sim_bridge/bench.py (make bench runs both).
 """
 from __future__ import annotations
 
@@ -21,11 +17,6 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 from floorloop.protocol import ReplayWindow, decode_frame, encode_frame  # noqa: E402
 from floorloop.protocol.messages import Telemetry  # noqa: E402
 from floorloop.protocol.native import NativeCodec  # noqa: E402
-from floorloop.protocol import Sender  # noqa: E402
-from floorloop.protocol.messages import SetTwist  # noqa: E402
-from floorloop.sim_bridge.bench_render import measure_render_fps  # noqa: E402
-from floorloop.sim_bridge.cell import load_cell  # noqa: E402
-from floorloop.sim_bridge.world import World  # noqa: E402
 
 KEY = bytes(range(32))
 REPEATS = 3
@@ -73,22 +64,6 @@ def pymavlink_baseline(iterations: int) -> None:
         raise RuntimeError(f"pymavlink accepted {received} of {iterations} signed frames")
 
 
-def lockstep_real_time_factor(sim_seconds: float = 10.0) -> float:
-    """Sim seconds per wall second, the three robots driving arcs on 20 Hz scripted commands."""
-    cell = load_cell()
-    world = World(cell, ports=None)
-    senders = {rid: Sender(rid, cell.sim_robot_key(rid), link_id=1, clock=lambda: 1) for rid in world.robots}
-    start = time.perf_counter()
-    for _ in range(round(sim_seconds / 0.05)):
-        for rid, sender in senders.items():
-            world.inject_packet(rid, sender.encode(SetTwist(linear_m_s=0.1, angular_rad_s=0.3, lifetime_s=0.5)),
-                                ("127.0.0.1", 40000))
-        world.run_for(0.05)
-    factor = world.time_s / (time.perf_counter() - start)
-    world.close()
-    return factor
-
-
 def main(argv: list[str] | None = None) -> int:
     frame_size = len(encode_frame(sample_telemetry(), robot_id=3, seq=0, key=KEY, timestamp=1))
     native = NativeCodec()
@@ -100,16 +75,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  {'pymavlink 2 (baseline)':24s} {baseline:12,.0f} /s   1.00x")
     print(f"  {'floorloop Python codec':24s} {python:12,.0f} /s   {python / baseline:.2f}x")
     print(f"  {'floorloop C++ codec':24s} {cpp:12,.0f} /s   {cpp / baseline:.2f}x")
-    rtf = max(lockstep_real_time_factor() for _ in range(REPEATS))
-    print("emulated cell, lockstep, 3 robots with firmware, 1 kHz physics, cameras off (baseline: real time)")
-    print(f"  {'real-time factor':24s} {rtf:12.1f}x")
-    render = measure_render_fps()
-    needed = sum(c.rate_hz for c in load_cell().cameras)
-    print(f"camera render, 1280 x 720, 3 moving robots, one thread (baseline: the {needed:.0f} frames/s the "
-          "default cell needs)")
-    print(f"  {'render':24s} {render['render_fps']:12.0f} /s   {render['render_fps'] / needed:.2f}x")
-    print(f"  {'render + JPEG frame':24s} {render['render_and_jpeg_fps']:12.0f} /s   "
-          f"{render['render_and_jpeg_fps'] / needed:.2f}x")
     return 0
 
 

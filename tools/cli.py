@@ -10,7 +10,7 @@ COMMANDS = {
     "demo": ("floorloop.tools.demo", "the demo: protocol round trip against the C++ codec, then a SITL robot over UDP"),
     "bench": ("floorloop.tools.bench", "the benchmarks, as ratios against baselines measured in the same run"),
     "provision": ("floorloop.tools.provision", "configure a robot over its serial console and check it"),
-    "sim": ("floorloop.tools.sim", "start the emulated cell and print its endpoints"),
+    "sim": ("floorloop.sim_bridge.cli", "start the emulated cell and print its endpoints"),
     "flash": ("floorloop.tools.flash", "build the robot firmware and upload it over USB serial"),
     "fuzz": ("floorloop.tools.live_fuzz", "fuzz a live robot over UDP, with a liveness probe after each batch"),
 }

@@ -1,6 +1,10 @@
-"""Camera rendering speed: frames per second for one camera of the default cell (1280 x 720) with
-three moving robots, on one thread, rendering alone and rendering plus JPEG encoding of the frame
-message. The target is two cameras at 30 Hz on one core: 60 frames/s."""
+"""The emulated cell's benchmarks (make bench), each against a baseline of the same run:
+
+- the lockstep real-time factor of the default cell (3 robots with their firmware, 1 kHz physics,
+  cameras off) while all three drive, against the wall clock (1.0 = real time);
+- one camera's render rate (1280 x 720, three moving robots, one thread), rendering alone and with
+  JPEG encoding of the frame message, against the 60 frames/s the default cell needs (2 x 30 Hz).
+"""
 from __future__ import annotations
 
 import math
@@ -8,9 +12,15 @@ import time
 
 import cv2
 
+from floorloop.protocol import Sender
+from floorloop.protocol.camera_frames import CameraFrame, Encoding, encode_frame
+from floorloop.protocol.messages import SetTwist
+
 from .camera import CameraRenderer, RobotView
 from .cell import load_cell
-from floorloop.protocol.camera_frames import CameraFrame, Encoding, encode_frame
+from .world import World
+
+REPEATS = 3
 
 CIRCLE_RADIUS_M = 0.5
 SPEED_M_S = 0.5  # about the robots' top speed: motion blur on
@@ -61,12 +71,34 @@ def measure_render_fps(seconds: float = 3.0) -> dict:
             "jpeg_frame_bytes": jpeg_bytes}
 
 
+def lockstep_real_time_factor(sim_seconds: float = 10.0) -> float:
+    """Sim seconds per wall second, the three robots driving arcs on 20 Hz scripted commands."""
+    cell = load_cell()
+    world = World(cell, ports=None)
+    senders = {rid: Sender(rid, cell.sim_robot_key(rid), link_id=1, clock=lambda: 1) for rid in world.robots}
+    start = time.perf_counter()
+    for _ in range(round(sim_seconds / 0.05)):
+        for rid, sender in senders.items():
+            world.inject_packet(rid, sender.encode(SetTwist(linear_m_s=0.1, angular_rad_s=0.3, lifetime_s=0.5)),
+                                ("127.0.0.1", 40000))
+        world.run_for(0.05)
+    factor = world.time_s / (time.perf_counter() - start)
+    world.close()
+    return factor
+
+
 def main() -> None:
-    result = measure_render_fps()
-    print(f"camera render ({result['camera']}, {result['width_px']} x {result['height_px']}, {result['robots']} "
-          f"moving robots, one thread): {result['render_fps']:.0f} frames/s, with JPEG "
-          f"{result['render_and_jpeg_fps']:.0f} frames/s (target 60), {result['jpeg_frame_bytes'] / 1000:.0f} kB a "
-          f"frame; setup {result['setup_s']:.1f} s")
+    rtf = max(lockstep_real_time_factor() for _ in range(REPEATS))
+    print("emulated cell, lockstep, 3 robots with firmware, 1 kHz physics, cameras off (baseline: real time)")
+    print(f"  {'real-time factor':24s} {rtf:12.1f}x")
+    render = measure_render_fps()
+    needed = sum(c.rate_hz for c in load_cell().cameras)
+    print(f"camera render, {render['width_px']} x {render['height_px']}, {render['robots']} moving robots, one thread "
+          f"(baseline: the {needed:.0f} frames/s the default cell needs)")
+    print(f"  {'render':24s} {render['render_fps']:12.0f} /s   {render['render_fps'] / needed:.2f}x")
+    print(f"  {'render + JPEG frame':24s} {render['render_and_jpeg_fps']:12.0f} /s   "
+          f"{render['render_and_jpeg_fps'] / needed:.2f}x   ({render['jpeg_frame_bytes'] / 1000:.0f} kB a frame, "
+          f"setup {render['setup_s']:.1f} s)")
 
 
 if __name__ == "__main__":
