@@ -57,8 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         world.schedule_fault(fault.pop("at_s"), fault)
     runner = SimRunner(world, Path(args.cell).stem, clock=args.clock or cell.sim.clock, speed_factor=args.speed,
                        session=session, cameras=not args.no_cameras)
+    # The emulated robots' keys are test keys derived from the cell (not secrets): hosts of the
+    # emulated cell need them as a deployment's hosts need the secrets file.
     endpoints = {**runner.endpoints(), "zenoh": list(cell.sim.zenoh_listen),
-                 "robot_keys": "derived from [sim] sim_key_seed (Cell.sim_robot_key)"}
+                 "robot_keys": {str(r.id): cell.sim_robot_key(r.id).hex() for r in cell.robots}}
     if args.json:
         print(json.dumps(endpoints), flush=True)
     else:

@@ -1,12 +1,14 @@
-"""make demo, until the emulated cell lands: the protocol round trip against the C++ codec, then
-the SITL robot process driven over UDP and stopped by its own failsafe."""
+"""make demo: the protocol round trip against the C++ codec; the SITL robot process driven over UDP
+and stopped by its own failsafe; then the emulated cell with the host controller sending three
+robots to floor targets, with the final errors from the emulator's ground truth."""
 from __future__ import annotations
 
-from floorloop.tools import protocol_demo, sitl_demo
+from floorloop.tools import cell_demo, protocol_demo, sitl_demo
 
 
 def main(argv: list[str] | None = None) -> int:
-    failures = protocol_demo.main([])
-    print()
-    failures += sitl_demo.main([])
+    failures = 0
+    for part in (protocol_demo, sitl_demo, cell_demo):
+        failures += part.main([])
+        print()
     return 1 if failures else 0
