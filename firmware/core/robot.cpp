@@ -86,25 +86,16 @@ bool Robot::persist(const Config& stored) {
   return ok;
 }
 
-// SPEC.md 4: before acting on a timestamp above the stored mark, move the mark a reserve ahead.
-// The new mark counts only once it is in flash: after a failed write nothing above the old one is
-// acted on, so no frame accepted now can be replayed after a reboot.
-bool Robot::keep_rx_mark_ahead(uint64_t timestamp) {
-  if (timestamp <= stored_.rx_replay_mark) return true;
+// SPEC.md 4: before acting on a timestamp above a stored mark (the received floor, or the robot's
+// own transmit counter), move the mark a reserve ahead. The new mark counts only once it is in
+// flash: after a failed write nothing above the old one is used, so nothing accepted or sent now
+// can be replayed after a reboot.
+bool Robot::keep_mark_ahead(uint64_t Config::*mark, uint64_t value) {
+  if (value <= stored_.*mark) return true;
   Config next = stored_;
-  next.rx_replay_mark = timestamp + proto::kReplayReserve;
+  next.*mark = value + proto::kReplayReserve;
   if (!persist(next)) return false;
-  stored_.rx_replay_mark = active_.rx_replay_mark = next.rx_replay_mark;
-  return true;
-}
-
-// The same for the robot's own transmit counter: a signed frame goes out only under a stored mark.
-bool Robot::keep_tx_mark_ahead(uint64_t counter) {
-  if (counter <= stored_.tx_counter_mark) return true;
-  Config next = stored_;
-  next.tx_counter_mark = counter + proto::kReplayReserve;
-  if (!persist(next)) return false;
-  stored_.tx_counter_mark = active_.tx_counter_mark = next.tx_counter_mark;
+  stored_.*mark = active_.*mark = next.*mark;
   return true;
 }
 
@@ -127,7 +118,7 @@ void Robot::handle_packet(const uint8_t* data, size_t len, const PeerAddress& fr
   }
   if (!for_us) return;
   if (view.is_signed) {
-    if (!keep_rx_mark_ahead(view.timestamp)) {
+    if (!keep_mark_ahead(&Config::rx_replay_mark, view.timestamp)) {
       reply_nack(view, Error::kStorageFailed, from, 0);
       return;
     }
@@ -340,7 +331,7 @@ void Robot::send(const Message& message, const PeerAddress& to, bool sign) {
   uint8_t frame[proto::kMaxFrameSize];
   proto::Signing signing{&key_, kRobotLinkId, 0};
   if (sign && active_.has_key) {
-    if (!keep_tx_mark_ahead(tx_counter_ + 1)) return;  // STORAGE_ERROR is in the fault flags
+    if (!keep_mark_ahead(&Config::tx_counter_mark, tx_counter_ + 1)) return;  // STORAGE_ERROR is flagged
     tx_counter_ += 1;
     signing.timestamp = tx_counter_;
   }

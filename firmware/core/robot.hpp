@@ -69,8 +69,7 @@ class Robot {
   void reply_param(uint16_t param_id, const PeerAddress& to);
   void send_telemetry(uint64_t now_us);
   bool persist(const Config& stored);
-  bool keep_rx_mark_ahead(uint64_t timestamp);
-  bool keep_tx_mark_ahead(uint64_t counter);
+  bool keep_mark_ahead(uint64_t Config::*mark, uint64_t value);
   uint32_t uptime_ms() { return static_cast<uint32_t>((hal_.now_us() - boot_us_) / 1000); }
 
   template <class Message>
