@@ -3,8 +3,10 @@
     python -m floorloop.protocol.fuzz.differential CORPUS_DIR -max_total_time=60
 
 They must agree on accept or reject, on the error code, and on every header field and wire value
-of an accepted frame, with and without freshness state. The first input byte picks a mode: raw
-bytes, or "resealed" (the CRC and tag recomputed, so mutations reach the checks behind them).
+of an accepted frame, with and without freshness state. The first input byte picks the mode: bit 0
+"resealed" (the CRC and tag recomputed, so mutations reach the checks behind them), bit 1
+"sequence" (the rest is up to 8 length-prefixed frames, decoded in order through one freshness
+state per codec, so per-stream state and LINK_TABLE_FULL are compared too).
 """
 import sys
 
@@ -21,6 +23,9 @@ with atheris.instrument_imports():
     from floorloop.protocol.tables import ErrorCode
 
 NATIVE = NativeCodec()
+RESEAL_MODE = 0x01
+SEQUENCE_MODE = 0x02
+MAX_SEQUENCE = 8
 
 
 def reseal(frame: bytes) -> bytes:
@@ -60,24 +65,41 @@ def native_view(data: bytes, key: bytes | None) -> tuple:
     return (d.error, d.msg_id, d.robot_id, d.seq, d.signed, d.link_id, d.timestamp, d.values)
 
 
-def python_fresh(data: bytes) -> ErrorCode:
+def python_fresh(data: bytes, window: ReplayWindow) -> ErrorCode:
     try:
-        decode_frame(data, FUZZ_KEY, ReplayWindow())
+        decode_frame(data, FUZZ_KEY, window)
     except ProtocolError as error:
         return error.code
     return ErrorCode.OK
 
 
+def split_frames(data: bytes) -> list[bytes]:
+    """Sequence mode: [length][frame bytes] chunks, at most MAX_SEQUENCE of them."""
+    frames, at = [], 0
+    while at < len(data) and len(frames) < MAX_SEQUENCE:
+        length = data[at]
+        frames.append(data[at + 1:at + 1 + length])
+        at += 1 + length
+    return frames
+
+
 def test_one_input(data: bytes) -> None:
     if not data:
         return
-    frame = reseal(data[1:]) if data[0] & 1 else data[1:]
-    for key in (FUZZ_KEY, None):
-        py, cc = python_view(frame, key), native_view(frame, key)
-        assert py == cc, f"decoders disagree on {frame.hex()} (key {key is not None}): python {py}, c++ {cc}"
-    with NATIVE.replay_window() as window:
-        cc_fresh = NATIVE.decode_fresh(frame, FUZZ_KEY, window).error
-    assert python_fresh(frame) == cc_fresh, f"freshness verdicts differ on {frame.hex()}"
+    mode, body = data[0], data[1:]
+    frames = split_frames(body) if mode & SEQUENCE_MODE else [body]
+    frames = [reseal(f) for f in frames] if mode & RESEAL_MODE else frames
+    for frame in frames:
+        for key in (FUZZ_KEY, None):
+            py, cc = python_view(frame, key), native_view(frame, key)
+            assert py == cc, f"decoders disagree on {frame.hex()} (key {key is not None}): python {py}, c++ {cc}"
+    # The same frames in order through one freshness state each: per-stream state, the floor and
+    # LINK_TABLE_FULL must evolve alike.
+    window = ReplayWindow()
+    with NATIVE.replay_window() as native_window:
+        for frame in frames:
+            cc_fresh = NATIVE.decode_fresh(frame, FUZZ_KEY, native_window).error
+            assert python_fresh(frame, window) == cc_fresh, f"freshness verdicts differ on {frame.hex()}"
 
 
 def main() -> None:

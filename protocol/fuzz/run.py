@@ -21,17 +21,19 @@ REPO = Path(__file__).resolve().parents[2]
 BUILD = REPO / "build" / "fuzz"
 FINDINGS = REPO / "fuzz-findings"
 
+# name -> (command, seed prefixes for single frames, seed prefixes for frame sequences)
 TARGETS = {
-    "cpp_decode": ([str(BUILD / "fuzz_decode")], (b"",)),
-    "python_decode": ([sys.executable, "-m", "floorloop.protocol.fuzz.python_decode"], (b"",)),
-    "differential": ([sys.executable, "-m", "floorloop.protocol.fuzz.differential"], (b"\x00", b"\x01")),
+    "cpp_decode": ([str(BUILD / "fuzz_decode")], (b"",), ()),
+    "python_decode": ([sys.executable, "-m", "floorloop.protocol.fuzz.python_decode"], (b"",), ()),
+    "differential": ([sys.executable, "-m", "floorloop.protocol.fuzz.differential"], (b"\x00", b"\x01"),
+                     (b"\x02", b"\x03")),
 }
 
 
 def run_target(name: str, seconds: int) -> bool:
-    command, prefixes = TARGETS[name]
+    command, prefixes, sequence_prefixes = TARGETS[name]
     corpus = BUILD / "corpus" / name
-    seeds = write_corpus(corpus, prefixes)
+    seeds = write_corpus(corpus, prefixes, sequence_prefixes)
     FINDINGS.mkdir(exist_ok=True)
     result = subprocess.run(
         command + [str(corpus), f"-max_total_time={seconds}", "-print_final_stats=1", "-timeout=10",

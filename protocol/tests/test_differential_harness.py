@@ -2,13 +2,27 @@
 import pytest
 
 from floorloop.protocol.fuzz import differential
-from floorloop.protocol.fuzz.seeds import vector_frames
+from floorloop.protocol.fuzz.seeds import vector_frames, vector_sequences
 
 
 @pytest.mark.parametrize("mode", [b"\x00", b"\x01"])
 def test_codecs_agree_on_every_seed(mode):
     for frame in vector_frames():
         differential.test_one_input(mode + frame)
+
+
+@pytest.mark.parametrize("mode", [b"\x02", b"\x03"])
+def test_codecs_agree_on_every_stateful_sequence(mode):
+    for sequence in vector_sequences():
+        differential.test_one_input(mode + sequence)
+
+
+def test_a_planted_freshness_divergence_is_caught(monkeypatch):
+    """A Python window that forgets its streams would accept the replayed frame; the sequence mode sees it."""
+    monkeypatch.setattr(differential.ReplayWindow, "accept", lambda self, link, ts: None)
+    with pytest.raises(AssertionError, match="freshness verdicts differ"):
+        for sequence in vector_sequences():
+            differential.test_one_input(b"\x02" + sequence)
 
 
 def test_a_planted_divergence_is_caught(monkeypatch):
