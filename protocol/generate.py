@@ -82,7 +82,7 @@ def cpp_accessors(f: sc.Field) -> list[str]:
     hi = min(hi, 0x7FFF_FFFF_FFFF_FFFF)  # saturate_round works in int64_t
     return [
         f"{real} {f.name}() const {{ return static_cast<{real}>({f.name}_raw) / {factor}; }}",
-        f"// Rounds to the nearest wire step and saturates to the field's range.",
+        "// Rounds to the nearest wire step and saturates to the field's range.",
         f"void set_{f.name}({real} si) {{ {f.name}_raw = static_cast<{CPP_TYPES[f.type]}>"
         f"({'saturate_round' if real == 'double' else 'saturate_round_f'}(si * {factor}, {cpp_literal(lo)}, "
         f"{cpp_literal(hi)})); }}",

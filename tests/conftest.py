@@ -6,7 +6,7 @@ import pytest
 
 from floorloop.tools.sitl_robot import running_sitl_robot
 
-ROBOT_KEY_HEX = bytes(range(0x40, 0x60)).hex()  # test_sitl_process.py signs with the same key
+ROBOT_KEY_HEX = bytes(range(0x40, 0x60)).hex()
 
 
 @pytest.fixture

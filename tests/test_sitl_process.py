@@ -5,6 +5,7 @@ import time
 
 import serial
 
+from floorloop.host.secrets import load_secrets
 from floorloop.protocol.messages import SetTwist, Telemetry
 from floorloop.protocol.tables import PARAMS, Fault, ParamId, RobotState
 from floorloop.tools import provision
@@ -12,7 +13,6 @@ from floorloop.tools.live_fuzz import LiveFuzzer
 from floorloop.tools.sitl_robot import SignedLink
 
 ROBOT_ID = 3
-ROBOT_KEY = bytes(range(0x40, 0x60))  # the key in the secrets_file fixture
 
 WHEEL_RADIUS_M = PARAMS[ParamId.WHEEL_RADIUS_M].default
 FAILSAFE_TIMEOUT_S = PARAMS[ParamId.FAILSAFE_TIMEOUT_S].default
@@ -37,7 +37,7 @@ def test_provisioning_over_the_pseudo_terminal_persists(sitl_robot, secrets_file
 
 def test_twist_drives_wheels_and_failsafe_stops_them(sitl_robot, secrets_file):
     provision_robot(sitl_robot, secrets_file)
-    host = SignedLink(sitl_robot.udp, ROBOT_ID, ROBOT_KEY)
+    host = SignedLink(sitl_robot.udp, ROBOT_ID, load_secrets(secrets_file).robot_key(ROBOT_ID))
     host.wait_alive()
     linear_m_s = 0.2
     setpoint_rad_s = linear_m_s / WHEEL_RADIUS_M
@@ -67,9 +67,9 @@ def test_twist_drives_wheels_and_failsafe_stops_them(sitl_robot, secrets_file):
 
 def test_live_fuzzing_leaves_the_robot_answering(sitl_robot, secrets_file):
     provision_robot(sitl_robot, secrets_file)
-    host = SignedLink(sitl_robot.udp, ROBOT_ID, ROBOT_KEY)
+    host = SignedLink(sitl_robot.udp, ROBOT_ID, load_secrets(secrets_file).robot_key(ROBOT_ID))
     host.wait_alive()
-    fuzzer = LiveFuzzer(host.transport, ROBOT_ID, ROBOT_KEY, random.Random(7))
+    fuzzer = LiveFuzzer(host.transport, ROBOT_ID, host.key, random.Random(7))
     sent, problems = 0, []
     start = time.monotonic()
     for batch_index in range(15):
