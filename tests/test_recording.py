@@ -1,0 +1,361 @@
+"""The run recorder, its reader, the summary figures and `floorloop plot`: every kind round-trips, a
+wrong field fails when it is written, a killed run's file still reads, threads never interleave lines,
+and the plot tool writes PNGs that decode."""
+import json
+import math
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from floorloop.host.recording import (Recorder, RecordingError, TruncatedRecordingWarning, read_recording,
+                                      summarize, summary_table)
+from floorloop.tools import plot
+
+META = dict(cell="default", mode="parallel", arena={"length_m": 6.0, "width_m": 3.0},
+            targets={11: [1.0, 0.75], 12: [3.0, 0.75], 15: [3.0, 2.25]},
+            obstacles=[[2.0, 1.35, 2.3, 1.65]], robots=[0, 1, 2], started="2026-12-12T09:30:00+00:00",
+            settings={"tolerance_m": 0.002, "gains": {"k_distance": 1.5}})
+
+ONE_OF_EACH = [
+    ("meta", META),
+    ("estimate", dict(robot_id=0, x_m=0.5, y_m=0.4, heading_rad=0.25, source="filter", cameras=["cam0", "cam1"])),
+    ("estimate", dict(robot_id=0, x_m=0.51, y_m=0.41, heading_rad=0.3, source="odometry", cameras=[])),
+    ("truth", dict(robot_id=0, x_m=0.5002, y_m=0.3999, heading_rad=0.2501)),
+    ("command", dict(robot_id=0, v_m_s=0.2, omega_rad_s=-0.5)),
+    ("telemetry", dict(robot_id=0, battery_v=7.4, left_rad_s=3.1, right_rad_s=2.9, fault_flags=0,
+                       extra={"rssi_dbm": -52, "state": "driving"})),
+    ("telemetry", dict(robot_id=1, battery_v=7.2, left_rad_s=0.0, right_rad_s=0.0, fault_flags=4)),
+    ("link", dict(robot_id=0, loss=0.02, rtt_s=0.0031)),
+    ("link", dict(robot_id=1, loss=0.0, rtt_s=None)),
+    ("trial", dict(trial=0, robot_id=0, target_id=12, final_error_m=0.0014, measured_against="truth",
+                   time_to_target_s=11.5, success=True, collisions=0)),
+    ("trial", dict(trial=1, robot_id=1, target_id=11, final_error_m=0.25, measured_against="estimate",
+                   time_to_target_s=None, success=False, collisions=1)),
+    ("event", dict(text="run started")),
+    ("event", dict(text="link cut", robot_id=1, detail={"after_s": 2.0})),
+    ("event", dict(text="estop", robot_id=1, detail="operator")),
+]
+
+
+def test_every_kind_round_trips(tmp_path):
+    path = tmp_path / "run.jsonl"
+    with Recorder(path) as recorder:
+        for kind, fields in ONE_OF_EACH:
+            recorder.record(kind, **fields)
+    records = read_recording(path)
+    assert [(r["kind"], {k: v for k, v in r.items() if k not in ("t_s", "kind")}) for r in records] == ONE_OF_EACH
+    times = [r["t_s"] for r in records]
+    assert times == sorted(times) and times[0] >= 0
+
+
+def test_numpy_values_and_explicit_times_are_recorded_as_plain_numbers(tmp_path):
+    path = tmp_path / "run.jsonl"
+    with Recorder(path) as recorder:
+        recorder.record("meta", **{**META, "robots": np.array([0, 1])})
+        recorder.record("estimate", t_s=recorder.elapsed_s(time.monotonic() - 0.05), robot_id=np.int64(1),
+                        x_m=np.float32(1.25), y_m=np.float64(0.5), heading_rad=0, source="camera", cameras=["cam0"])
+    meta, estimate = read_recording(path)
+    assert meta["robots"] == [0, 1]
+    assert (estimate["robot_id"], estimate["x_m"], estimate["y_m"]) == (1, 1.25, 0.5)
+    assert estimate["t_s"] < 0.05  # the capture time given, not the time it was written
+
+
+@pytest.mark.parametrize("kind, fields, message", [
+    ("truth", dict(robot_id=0, x=1.0, y_m=0.0, heading_rad=0.0), "truth: unknown field 'x'"),
+    ("truth", dict(robot_id=0, x_m=1.0, heading_rad=0.0), "truth: missing field 'y_m'"),
+    ("command", dict(robot_id=0, v_m_s="0.2", omega_rad_s=0.0), "command.v_m_s: expected a number"),
+    ("command", dict(robot_id=0, v_m_s=math.nan, omega_rad_s=0.0), "command.v_m_s: expected a finite number"),
+    ("command", dict(robot_id=True, v_m_s=0.1, omega_rad_s=0.0), "command.robot_id: expected an integer"),
+    ("command", dict(robot_id=1.0, v_m_s=0.1, omega_rad_s=0.0), "command.robot_id: expected an integer"),
+    ("estimate", dict(robot_id=0, x_m=0, y_m=0, heading_rad=0, source="gps", cameras=[]),
+     "estimate.source: expected one of camera, filter, odometry"),
+    ("estimate", dict(robot_id=0, x_m=0, y_m=0, heading_rad=0, source="camera", cameras="cam0"),
+     "estimate.cameras: expected a list"),
+    ("trial", dict(trial=0, robot_id=0, target_id=11, final_error_m=0.001, measured_against="truth",
+                   time_to_target_s=3.0, success=1, collisions=0), "trial.success: expected true or false"),
+    ("telemetry", dict(robot_id=0, battery_v=7.4, left_rad_s=0, right_rad_s=0, fault_flags=0, extra={"f": object()}),
+     "telemetry.extra: expected JSON data"),
+    ("event", dict(text="x", detail=3), "event.detail: expected a dict"),
+    ("poses", dict(robot_id=0), "unknown record kind 'poses'"),
+])
+def test_a_wrong_field_raises_when_written_and_nothing_is_lost(tmp_path, kind, fields, message):
+    path = tmp_path / "run.jsonl"
+    with Recorder(path) as recorder:
+        recorder.record("meta", **META)
+        with pytest.raises(RecordingError, match=message):
+            recorder.record(kind, **fields)
+        recorder.record("event", text="still recording")
+    assert [r["kind"] for r in read_recording(path)] == ["meta", "event"]
+
+
+@pytest.mark.parametrize("fields, message", [
+    (dict(mode="swarm"), "meta.mode: expected one of parallel, sequential, single"),
+    (dict(arena={"length_m": 6.0}), "meta.arena: arena: missing field 'width_m'"),
+    (dict(targets={"eleven": [1.0, 0.75]}), "target id 'eleven' is not an integer"),
+    (dict(targets={11: [1.0]}), "meta.targets: expected 2 items"),
+    (dict(obstacles=[[2.0, 1.35, 2.3]]), "meta.obstacles: expected 4 items"),
+    (dict(started="yesterday"), "meta.started: expected an ISO 8601 time"),
+])
+def test_a_wrong_meta_raises(tmp_path, fields, message):
+    with Recorder(tmp_path / "run.jsonl") as recorder, pytest.raises(RecordingError, match=message):
+        recorder.record("meta", **{**META, **fields})
+
+
+def test_a_run_starts_with_meta_keeps_old_files_and_ends_at_close(tmp_path):
+    path = tmp_path / "run.jsonl"
+    with Recorder(path) as recorder:
+        with pytest.raises(RecordingError, match="the first record must be meta, not truth"):
+            recorder.record("truth", robot_id=0, x_m=0, y_m=0, heading_rad=0)
+        recorder.record("meta", **META)
+    with pytest.raises(RecordingError, match="closed"):
+        recorder.record("event", text="too late")
+    with pytest.raises(FileExistsError):
+        Recorder(path)
+    with Recorder(path, overwrite=True) as recorder:
+        recorder.record("meta", **{**META, "mode": "single"})
+    assert [r["mode"] for r in read_recording(path)] == ["single"]
+
+
+def test_records_reach_the_file_while_the_run_goes_on(tmp_path):
+    path = tmp_path / "run.jsonl"
+    with Recorder(path, flush_interval_s=0.2) as recorder:
+        recorder.record("meta", **META)
+        assert len(path.read_text().splitlines()) == 1  # meta is flushed at once
+        for i in range(5):
+            recorder.record("truth", robot_id=0, x_m=0.1 * i, y_m=0.5, heading_rad=0.0)
+        # The background flush, not close(), writes them: wait for it generously.
+        deadline = time.monotonic() + 20
+        while len(path.read_text().splitlines()) < 6 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(read_recording(path)) == 6
+
+
+def write_lines(path, lines: list[bytes]) -> None:
+    path.write_bytes(b"".join(lines))
+
+
+def recorded_lines(tmp_path) -> list[bytes]:
+    path = tmp_path / "source.jsonl"
+    with Recorder(path) as recorder:
+        for kind, fields in ONE_OF_EACH[:5]:
+            recorder.record(kind, **fields)
+    return path.read_bytes().splitlines(keepends=True)
+
+
+@pytest.mark.parametrize("cut", [1, 20, -2])
+def test_a_truncated_last_line_is_skipped_with_a_warning(tmp_path, cut):
+    lines = recorded_lines(tmp_path)
+    path = tmp_path / "killed.jsonl"
+    write_lines(path, lines[:-1] + [lines[-1][:cut]])
+    with pytest.warns(TruncatedRecordingWarning, match="line 5: skipped a truncated last line"):
+        records = read_recording(path)
+    assert [r["kind"] for r in records] == ["meta", "estimate", "estimate", "truth"]
+
+
+def test_a_truncated_multibyte_character_is_a_truncation_too(tmp_path):
+    lines = recorded_lines(tmp_path)
+    path = tmp_path / "killed.jsonl"
+    event = json.dumps({"t_s": 9.0, "kind": "event", "text": "arrivé"}, ensure_ascii=False).encode()
+    write_lines(path, lines + [event[:event.index("é".encode()) + 1]])
+    with pytest.warns(TruncatedRecordingWarning):
+        assert len(read_recording(path)) == 5
+
+
+@pytest.mark.parametrize("bad_line, message", [
+    (b'{"t_s": 1.0, "kind": "truth", "robot_id": 0\n', "line 3: not JSON"),
+    (b"\n", "line 3: not JSON"),
+    (b"\xff\xfe garbage\n", "line 3: not JSON \\(not UTF-8\\)"),
+    (b"[1, 2, 3]\n", "line 3: a record is a JSON object"),
+    (b'{"t_s": 1.0, "kind": "truth", "robot_id": 0, "x_m": 1, "y_m": 2}\n', "line 3: truth: missing field 'heading_rad'"),
+    (b'{"kind": "event", "text": "no time"}\n', "line 3: event: missing field 't_s'"),
+    (b'{"t_s": "soon", "kind": "event", "text": "x"}\n', "line 3: event.t_s: expected a number"),
+])
+def test_a_malformed_line_before_the_end_fails_with_its_number(tmp_path, bad_line, message):
+    lines = recorded_lines(tmp_path)
+    path = tmp_path / "broken.jsonl"
+    write_lines(path, lines[:2] + [bad_line] + lines[2:])
+    with pytest.raises(RecordingError, match=message):
+        read_recording(path)
+
+
+def test_a_complete_last_line_without_its_newline_is_kept(tmp_path):
+    lines = recorded_lines(tmp_path)
+    path = tmp_path / "run.jsonl"
+    write_lines(path, lines[:-1] + [lines[-1].rstrip(b"\n")])
+    assert len(read_recording(path)) == 5
+
+
+def test_threads_recording_at_once_write_whole_lines(tmp_path):
+    path = tmp_path / "run.jsonl"
+    threads_count, per_thread = 6, 1500
+    with Recorder(path, flush_interval_s=0.01) as recorder:
+        recorder.record("meta", **META)
+        start = threading.Barrier(threads_count)
+
+        def camera(robot_id: int) -> None:
+            start.wait()
+            for i in range(per_thread):
+                recorder.record("estimate", robot_id=robot_id, x_m=i * 1e-3, y_m=robot_id * 0.1, heading_rad=0.0,
+                                source="camera", cameras=[f"cam{robot_id}"])
+
+        threads = [threading.Thread(target=camera, args=(robot_id,)) for robot_id in range(threads_count)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    records = read_recording(path)[1:]
+    assert len(records) == threads_count * per_thread
+    for robot_id in range(threads_count):
+        mine = [r for r in records if r["robot_id"] == robot_id]
+        assert [r["x_m"] for r in mine] == [i * 1e-3 for i in range(per_thread)]
+        assert all(r["cameras"] == [f"cam{robot_id}"] for r in mine)
+    times = [r["t_s"] for r in records]
+    assert times == sorted(times)
+
+
+def trial(index, robot_id, error_mm, time_s, success=True, collisions=0):
+    return {"t_s": float(index), "kind": "trial", "trial": index, "robot_id": robot_id, "target_id": 11,
+            "final_error_m": error_mm / 1e3, "measured_against": "truth", "time_to_target_s": time_s,
+            "success": success, "collisions": collisions}
+
+
+def meta(mode):
+    return {"t_s": 0.0, "kind": "meta", **{**META, "mode": mode}}
+
+
+def test_summarize_gives_the_figures_of_each_mode():
+    records = [meta("parallel"),
+               trial(0, 0, 1.0, 10.0), trial(1, 1, 2.0, 12.0), trial(2, 2, 3.0, 14.0, collisions=1),
+               trial(3, 0, 4.0, 16.0), trial(4, 1, 10.0, None, success=False, collisions=2),
+               meta("sequential"), trial(0, 0, 0.5, 20.0), trial(1, 1, 1.5, 30.0),
+               meta("single"),  # no trials: left out
+               meta("parallel"), trial(5, 2, 5.0, 18.0)]
+    summaries = summarize(records)
+    assert list(summaries) == ["parallel", "sequential"]
+    parallel, sequential = summaries["parallel"], summaries["sequential"]
+    # Errors 1, 2, 3, 4, 10, 5 mm: p95 interpolates between the two largest at 5 * 0.95 = 4.75 of 5 steps.
+    assert parallel.trials == 6
+    assert parallel.mean_error_m == pytest.approx(25e-3 / 6, rel=1e-12)
+    assert parallel.p95_error_m == pytest.approx((5.0 + 0.75 * 5.0) / 1e3, rel=1e-12)
+    assert parallel.max_error_m == pytest.approx(10e-3, rel=1e-12)
+    assert parallel.success_rate == 5 / 6
+    assert parallel.collisions == 3
+    assert parallel.mean_time_to_target_s == pytest.approx(14.0, rel=1e-12)  # the arrived trials only
+    assert parallel.measured_against == ("truth",)
+    assert (sequential.trials, sequential.success_rate, sequential.collisions) == (2, 1.0, 0)
+    assert sequential.mean_error_m == pytest.approx(1e-3, rel=1e-12)
+    assert sequential.p95_error_m == pytest.approx(1.45e-3, rel=1e-12)
+    assert sequential.mean_time_to_target_s == pytest.approx(25.0, rel=1e-12)
+    table = summary_table(summaries).splitlines()
+    assert table[1].split() == ["parallel", "6", "4.17", "8.75", "10.00", "83%", "3", "14.0", "truth"]
+    assert table[2].split() == ["sequential", "2", "1.00", "1.45", "1.50", "100%", "0", "25.0", "truth"]
+
+
+def test_summarize_needs_a_meta_first():
+    with pytest.raises(RecordingError, match="a trial record comes before any meta record"):
+        summarize([trial(0, 0, 1.0, 10.0)])
+
+
+def record_drive(recorder, rng, robot_id, start, goal, t0_s, with_truth):
+    """A robot driving straight from start to goal at 0.25 m/s, as the controller would record it:
+    truth at 20 Hz, camera estimates with 1 mm noise at 10 Hz, then its trial."""
+    start, goal = np.array(start), np.array(goal)
+    heading = math.atan2(*(goal - start)[::-1])
+    duration_s = np.linalg.norm(goal - start) / 0.25
+    for step in range(int(duration_s * 20) + 1):
+        t_s = t0_s + step / 20
+        position = start + (goal - start) * min(step / 20 / duration_s, 1.0)
+        if with_truth:
+            recorder.record("truth", t_s=t_s, robot_id=robot_id, x_m=position[0], y_m=position[1], heading_rad=heading)
+        if step % 2 == 0:
+            noisy = position + rng.normal(0, 1e-3, 2)
+            recorder.record("estimate", t_s=t_s, robot_id=robot_id, x_m=noisy[0], y_m=noisy[1], heading_rad=heading,
+                            source="camera", cameras=["cam0"])
+            recorder.record("command", t_s=t_s, robot_id=robot_id, v_m_s=0.25, omega_rad_s=0.0)
+    return t0_s + duration_s
+
+
+def write_synthetic_run(path, modes=("parallel",), with_truth=True):
+    rng = np.random.default_rng(5)
+    missions = [(0, [0.5, 0.5], 12, [3.0, 0.75]), (1, [5.5, 2.5], 15, [3.0, 2.25]), (2, [0.5, 2.5], 11, [1.0, 0.75])]
+    with Recorder(path) as recorder:
+        t_s = 0.0
+        for mode in modes:
+            recorder.record("meta", t_s=t_s, **{**META, "mode": mode})
+            for index in range(9):
+                robot_id, start, target_id, goal = missions[index % 3]
+                end_s = record_drive(recorder, rng, robot_id, start, goal, t_s, with_truth)
+                success = index != 4
+                recorder.record("trial", t_s=end_s, trial=index, robot_id=robot_id, target_id=target_id,
+                                final_error_m=abs(rng.normal(1.5e-3, 0.7e-3)) if success else 0.04,
+                                measured_against="truth" if with_truth else "estimate",
+                                time_to_target_s=end_s - t_s if success else None, success=success, collisions=0)
+                t_s = end_s + 1.0
+
+
+def decoded_size(path) -> tuple[int, int]:
+    assert path.stat().st_size > 10_000
+    image = cv2.imread(str(path))
+    assert image is not None, f"{path} does not decode"
+    # A blank figure would be one colour; a drawn one has lines and text on the white.
+    assert image.std() > 10
+    return image.shape[1], image.shape[0]
+
+
+def test_plot_writes_every_figure_and_the_table(tmp_path, capsys):
+    run = tmp_path / "run.jsonl"
+    write_synthetic_run(run)
+    assert plot.main([str(run), "--out", str(tmp_path / "figures")]) == 0
+    out = capsys.readouterr().out
+    names = ["trajectories", "estimate_error", "final_error", "time_to_target"]
+    paths = [tmp_path / "figures" / f"run_{name}.png" for name in names]
+    assert out.splitlines()[:4] == [str(p) for p in paths]
+    assert [decoded_size(p) for p in paths] == [(1200, 650), (1200, 500), (1200, 500), (1200, 500)]
+    table = out.splitlines()[4:]
+    assert table[0].split()[:3] == ["mode", "trials", "mean"]
+    assert table[1].split()[:2] == ["parallel", "9"] and "89%" in table[1]
+    print(out)
+
+
+def test_plot_without_truth_skips_the_estimate_error_and_names_each_part(tmp_path, capsys):
+    run = tmp_path / "hardware.jsonl"
+    write_synthetic_run(run, modes=("parallel", "sequential"), with_truth=False)
+    assert plot.main([str(run)]) == 0
+    written = [line for line in capsys.readouterr().out.splitlines() if line.endswith(".png")]
+    assert written == [str(tmp_path / f"hardware_{part}_{name}.png")
+                       for part in ("1_parallel", "2_sequential")
+                       for name in ("trajectories", "final_error", "time_to_target")]
+    assert all(decoded_size(tmp_path / p) for p in written)
+
+
+def test_plot_reports_a_bad_recording_clearly(tmp_path, capsys):
+    assert plot.main([str(tmp_path / "missing.jsonl")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    run = tmp_path / "run.jsonl"
+    write_synthetic_run(run)
+    lines = run.read_bytes().splitlines(keepends=True)
+    run.write_bytes(b"".join(lines[:3] + [b"garbage\n"] + lines[3:]))
+    assert plot.main([str(run)]) == 2
+    assert "line 4: not JSON" in capsys.readouterr().err
+    run.write_bytes(b"".join(lines[:-1] + [lines[-1][:15]]))
+    assert plot.main([str(run)]) == 0
+    err = capsys.readouterr().err
+    assert "warning: " in err and "skipped a truncated last line" in err
+
+
+def test_the_estimate_error_is_against_the_truth_at_the_estimate_s_time(tmp_path):
+    """Truth at 20 Hz along a straight line, with 2 s missing; estimates between its samples, 3 mm to
+    the side: every error is 3 mm, and none is computed across the gap or past the last truth."""
+    records = [{"t_s": i / 20, "kind": "truth", "robot_id": 0, "x_m": 0.2 * i / 20, "y_m": 1.0, "heading_rad": 0.0}
+               for i in range(201) if not 60 <= i < 100]
+    estimate_times = np.arange(0.013, 12.0, 0.1)
+    records += [{"t_s": t, "kind": "estimate", "robot_id": 0, "x_m": 0.2 * t, "y_m": 1.003, "heading_rad": 0.0,
+                 "source": "camera", "cameras": ["cam0"]} for t in estimate_times]
+    source, rows = plot.estimate_errors(records, 0)
+    expected_times = [t for t in estimate_times if t <= 10.0 and not 2.95 < t < 5.0]
+    assert source == "camera"
+    assert rows[:, 0] == pytest.approx(expected_times)
+    assert rows[:, 1] == pytest.approx(np.full(len(expected_times), 0.003), abs=1e-12)
