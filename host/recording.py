@@ -88,13 +88,20 @@ def _list_of(check: Check, length: int | None = None) -> Check:
     return check_list
 
 
+def _plain_numpy(value: Any) -> Any:
+    if isinstance(value, (np.generic, np.ndarray)):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON data")
+
+
 def _json_dict(value: Any) -> dict:
-    """A free-form dict, as long as it is JSON data (so what is written can be read back)."""
+    """A free-form dict, as long as it is JSON data (so what is written can be read back); numpy
+    scalars and arrays in it become numbers and lists."""
     if not isinstance(value, dict):
         raise RecordingError(f"expected a dict, got {value!r}")
     try:
-        return json.loads(json.dumps(value, allow_nan=False))
-    except (TypeError, ValueError) as e:
+        return json.loads(json.dumps(value, allow_nan=False, default=_plain_numpy))
+    except (TypeError, ValueError, RecursionError) as e:
         raise RecordingError(f"expected JSON data: {e}") from None
 
 
@@ -153,7 +160,7 @@ SCHEMA: dict[str, dict[str, tuple[Check, bool]]] = {
 def _fields(what: str, values: Any, spec: dict[str, tuple[Check, bool]]) -> dict:
     if not isinstance(values, dict):
         raise RecordingError(f"{what}: expected an object, got {values!r}")
-    unknown = sorted(set(values) - set(spec))
+    unknown = [name for name in values if name not in spec]
     if unknown:
         raise RecordingError(f"{what}: unknown field {', '.join(map(repr, unknown))}; "
                              f"its fields are {', '.join(spec)}")
@@ -174,7 +181,7 @@ def check_record(record: Any) -> dict:
     if not isinstance(record, dict):
         raise RecordingError(f"a record is a JSON object, got {record!r}")
     kind = record.get("kind")
-    if kind not in SCHEMA:
+    if not isinstance(kind, str) or kind not in SCHEMA:
         raise RecordingError(f"unknown record kind {kind!r}; the kinds are {', '.join(SCHEMA)}")
     if "t_s" not in record:
         raise RecordingError(f"{kind}: missing field 't_s'")
@@ -253,6 +260,12 @@ class Recorder:
         self.close()
 
 
+def _why_not_json(error: Exception) -> str:
+    if isinstance(error, json.JSONDecodeError):
+        return f"{error.msg} at column {error.colno}"
+    return "not UTF-8" if isinstance(error, UnicodeDecodeError) else "nested too deeply"
+
+
 def read_recording(path: str | Path) -> list[dict]:
     """The records of a recording file, checked. A truncated last line (a run killed while writing)
     is skipped with a TruncatedRecordingWarning; any other bad line raises RecordingError naming it."""
@@ -266,13 +279,12 @@ def read_recording(path: str | Path) -> list[dict]:
     for number, line in enumerate(lines, start=1):
         try:
             data = json.loads(line.decode("utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
             if last_is_partial and number == len(lines):
                 warnings.warn(f"{path} line {number}: skipped a truncated last line ({len(line)} bytes)",
                               TruncatedRecordingWarning, stacklevel=2)
                 break
-            reason = f"{e.msg} at column {e.colno}" if isinstance(e, json.JSONDecodeError) else "not UTF-8"
-            raise RecordingError(f"{path} line {number}: not JSON ({reason})") from None
+            raise RecordingError(f"{path} line {number}: not JSON ({_why_not_json(e)})") from None
         try:
             records.append(check_record(data))
         except RecordingError as e:

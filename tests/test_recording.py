@@ -5,13 +5,16 @@ import json
 import math
 import threading
 import time
+import warnings
 
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from floorloop.host.recording import (Recorder, RecordingError, TruncatedRecordingWarning, read_recording,
-                                      summarize, summary_table)
+from floorloop.host.recording import (SCHEMA, Recorder, RecordingError, TruncatedRecordingWarning,
+                                      read_recording, summarize, summary_table)
 from floorloop.tools import plot
 
 META = dict(cell="default", mode="parallel", arena={"length_m": 6.0, "width_m": 3.0},
@@ -57,8 +60,11 @@ def test_numpy_values_and_explicit_times_are_recorded_as_plain_numbers(tmp_path)
         recorder.record("meta", **{**META, "robots": np.array([0, 1])})
         recorder.record("estimate", t_s=recorder.elapsed_s(time.monotonic() - 0.05), robot_id=np.int64(1),
                         x_m=np.float32(1.25), y_m=np.float64(0.5), heading_rad=0, source="camera", cameras=["cam0"])
-    meta, estimate = read_recording(path)
+        recorder.record("event", text="robot 1 to 12", detail={"waypoints": np.array([[0.5, 0.5], [3.0, 0.75]]),
+                                                                 "speed_m_s": np.float32(0.25)})
+    meta, estimate, event = read_recording(path)
     assert meta["robots"] == [0, 1]
+    assert event["detail"] == {"waypoints": [[0.5, 0.5], [3.0, 0.75]], "speed_m_s": 0.25}
     assert (estimate["robot_id"], estimate["x_m"], estimate["y_m"]) == (1, 1.25, 0.5)
     assert estimate["t_s"] < 0.05  # the capture time given, not the time it was written
 
@@ -179,6 +185,60 @@ def test_a_malformed_line_before_the_end_fails_with_its_number(tmp_path, bad_lin
     write_lines(path, lines[:2] + [bad_line] + lines[2:])
     with pytest.raises(RecordingError, match=message):
         read_recording(path)
+
+
+def test_deep_nesting_is_a_clear_error(tmp_path):
+    lines = recorded_lines(tmp_path)
+    path = tmp_path / "deep.jsonl"
+    write_lines(path, lines[:2] + [b"[" * 100_000 + b"]" * 100_000 + b"\n"] + lines[2:])
+    with pytest.raises(RecordingError, match="line 3: not JSON \\(nested too deeply\\)"):
+        read_recording(path)
+    with Recorder(tmp_path / "run.jsonl") as recorder:
+        recorder.record("meta", **META)
+        deep: dict = {}
+        for _ in range(100_000):
+            deep = {"d": deep}
+        with pytest.raises(RecordingError, match="telemetry.extra: expected JSON data"):
+            recorder.record("telemetry", robot_id=0, battery_v=7.0, left_rad_s=0, right_rad_s=0, fault_flags=0,
+                            extra=deep)
+
+
+json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+                           lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner,
+                                                                                      max_size=4), max_leaves=12)
+field_names = st.sampled_from(sorted({name for spec in SCHEMA.values() for name in spec} | {"t_s", "kind", "x"}))
+records = st.dictionaries(field_names, json_values | st.sampled_from(list(SCHEMA)), max_size=10)
+
+
+@st.composite
+def mutated_records(draw) -> dict:
+    """A valid record with one field's value replaced by any JSON value."""
+    kind, fields = draw(st.sampled_from(ONE_OF_EACH))
+    record = {"t_s": 1.0, "kind": kind, **fields}
+    record[draw(st.sampled_from(sorted(record)))] = draw(json_values)
+    return record
+
+
+@pytest.fixture(scope="module")
+def clean_lines(tmp_path_factory) -> list[bytes]:
+    return recorded_lines(tmp_path_factory.mktemp("clean"))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(garbage=st.binary(max_size=200) | (records | mutated_records()).map(lambda r: json.dumps(r).encode()),
+       at=st.integers(0, 5))
+def test_garbage_anywhere_is_a_recording_error_or_a_warning(tmp_path, clean_lines, garbage, at):
+    """Whatever line is put anywhere in a recording, the reader answers with records, a warning or a
+    RecordingError naming the line, never another exception."""
+    lines = clean_lines
+    path = tmp_path / "fuzzed.jsonl"
+    write_lines(path, lines[:at] + [garbage] + lines[at:])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TruncatedRecordingWarning)
+        try:
+            assert all(r["kind"] in SCHEMA for r in read_recording(path))
+        except RecordingError as e:
+            assert "line " in str(e)
 
 
 def test_a_complete_last_line_without_its_newline_is_kept(tmp_path):
