@@ -108,12 +108,13 @@ class RtuSlave:
                             if len(frame) > MAX_ADU_BYTES:
                                 # a real UART buffer overflows: drop until the line is quiet
                                 overrun = True
-                                self.counters.overruns += 1
                                 frame.clear()
                         continue
                 if (frame or overrun) and time.monotonic() - last_byte_at >= self.line.frame_gap_s:
                     if frame:
                         self._handle(bytes(frame), loop)
+                    if overrun:
+                        self.counters.overruns += 1  # counted once the line is quiet again
                     frame.clear()
                     overrun = False
         finally:

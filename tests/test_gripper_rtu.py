@@ -1,0 +1,215 @@
+"""The host's 2F-85 driver (pymodbus RTU over pyserial) against the emulated gripper on a pty,
+raw bad input on the serial line, and the URCap socket with a plain socket client.
+(ur_rtde 1.6.5's Python wheel has no RobotiqGripper binding, so no test of it here.)"""
+import socket
+import time
+
+import pytest
+import serial
+
+from floorloop.host.gripper_driver import (Activation, GripperError, GripperFaultError, GripperNotActivated,
+                                           ObjectState,
+                                           RobotiqGripperDriver)
+from floorloop.sim_bridge.gripper_device import GripperConfig, GripperDevice
+from floorloop.sim_bridge.modbus_rtu import crc16_modbus
+from floorloop.sim_bridge.robotiq_gripper import Fault, GripperTimings
+
+COUNT_M = 0.085 / 255
+READ_STATUS = bytes.fromhex("090407D00003")  # the manual's "read gripper status" request
+
+
+def wait_for(condition, timeout_s: float = 10.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.005)
+
+
+@pytest.fixture
+def gripper():
+    device = GripperDevice(GripperConfig(urcap_port=0, timings=GripperTimings(activation_time_s=0.3)))
+    device.start()
+    yield device
+    device.stop()
+
+
+@pytest.fixture
+def driver(gripper):
+    with RobotiqGripperDriver(gripper.endpoints()["gripper_serial"], timeout_s=1.0) as d:
+        yield d
+
+
+@pytest.fixture
+def line(gripper):
+    """The raw serial line, as a bus analyser or a buggy master would use it."""
+    with serial.Serial(gripper.endpoints()["gripper_serial"], 115200, timeout=2.0) as port:
+        yield port
+
+
+def framed(adu: bytes) -> bytes:
+    return adu + crc16_modbus(adu)
+
+
+def ask(port: serial.Serial, adu: bytes, reply_length: int) -> bytes:
+    port.write(framed(adu))
+    reply = port.read(reply_length)
+    assert len(reply) == reply_length and crc16_modbus(reply[:-2]) == reply[-2:], reply.hex()
+    return reply[:-2]
+
+
+def test_activate_open_close_without_object(driver):
+    status = driver.activate()
+    assert status.activated and status.activation == Activation.ACTIVE and status.fault_code == 0
+    status = driver.open()
+    assert status.object_state == ObjectState.AT_POSITION and status.width_m == pytest.approx(0.085)
+    status = driver.close()
+    assert status.object_state == ObjectState.AT_POSITION and status.width_m == 0
+    status = driver.move(0.040, speed_m_s=0.05, force_n=50)
+    assert not status.object_detected and status.width_m == pytest.approx(0.040, abs=COUNT_M)
+
+
+def test_closing_on_an_object_reports_its_width(gripper, driver):
+    driver.activate()
+    driver.open()
+    gripper.model.place_object(0.0325)
+    status = driver.close(force_n=235)
+    assert status.object_detected and status.object_state == ObjectState.CONTACT_CLOSING
+    assert status.width_m == pytest.approx(0.0325, abs=COUNT_M)
+    assert status.current_a > 0.5
+    gripper.model.remove_object()  # dropped: the fingers carry on to the request
+    wait_for(lambda: driver.status().object_state == ObjectState.AT_POSITION, what="fingers closed")
+
+
+def test_a_move_before_activation_is_refused_and_clear_fault_recovers(gripper, driver, line):
+    with pytest.raises(GripperNotActivated):
+        driver.move(0.010)
+    ask(line, bytes.fromhex("091003E8000306080000FFFFFF"), 8)  # rGTO without rACT, raw
+    status = driver.status()
+    assert status.fault_code == 0x07 and "activation bit" in status.fault_text and not status.major_fault
+    driver.clear_fault()
+    gripper.model.inject_fault(Fault.OVERCURRENT)
+    with pytest.raises(GripperFaultError) as major:
+        driver.close()
+    assert major.value.fault_code == 0x0E and driver.status().major_fault
+    status = driver.clear_fault()
+    assert status.fault_code == 0 and driver.close().width_m == 0
+
+
+def test_bad_arguments_are_refused_before_anything_is_sent(driver):
+    driver.activate()
+    for bad in (dict(width_m=0.2), dict(width_m=-0.01), dict(width_m=0.01, speed_m_s=1.0),
+                dict(width_m=0.01, force_n=5.0)):
+        with pytest.raises(ValueError):
+            driver.move(**bad)
+
+
+def test_reconnect_reads_the_state_back(driver):
+    driver.activate()
+    driver.move(0.020)
+    status = driver.reconnect()
+    assert status.activation == Activation.ACTIVE and status.width_m == pytest.approx(0.020, abs=COUNT_M)
+
+
+def test_a_wrong_port_is_a_connection_error():
+    with pytest.raises(GripperError):
+        RobotiqGripperDriver("/dev/floorloop-no-such-port").connect()
+
+
+def test_the_manuals_frames_get_the_manuals_answers(line):
+    assert ask(line, READ_STATUS, 11) == bytes.fromhex("090406000000000000")
+    # the manual's activation request (function 16), and its echo of address and count
+    assert ask(line, bytes.fromhex("091003E8000306000000000000"), 8) == bytes.fromhex("091003E80003")
+    # function 23: write the request, read the status in one exchange
+    reply = ask(line, bytes.fromhex("091707D0000203E80001020100"), 9)
+    assert reply[:3] == bytes.fromhex("091704") and reply[3] & 0x01  # gACT set by the same frame
+    assert ask(line, bytes.fromhex("090603E80000"), 8) == bytes.fromhex("090603E80000")  # function 6 echoes
+
+
+def test_illegal_functions_addresses_and_counts_get_modbus_exceptions(line):
+    assert ask(line, bytes.fromhex("090100000001"), 5) == bytes.fromhex("098101")  # read coils
+    assert ask(line, bytes.fromhex("090407D80001"), 5) == bytes.fromhex("098402")  # past the status bank
+    assert ask(line, bytes.fromhex("090300000001"), 5) == bytes.fromhex("098302")
+    assert ask(line, bytes.fromhex("090607D00001"), 5) == bytes.fromhex("098602")  # status is read-only
+    assert ask(line, bytes.fromhex("090407D00000"), 5) == bytes.fromhex("098403")  # count 0
+    assert ask(line, bytes.fromhex("091003E8000204000000"), 5) == bytes.fromhex("099003")  # bytes short
+
+
+def test_garbage_truncation_bad_crc_other_slaves_and_floods_are_dropped_and_the_line_keeps_serving(gripper, line):
+    counters = gripper.rtu.counters
+    good = framed(READ_STATUS)
+    line.write(b"\x00\xff\x13")  # noise shorter than a frame
+    wait_for(lambda: counters.too_short == 1, what="short noise dropped")
+    line.write(good[:5])  # truncated frame
+    wait_for(lambda: counters.bad_crc == 1, what="truncated frame dropped")
+    line.write(good[:-1] + bytes([good[-1] ^ 0x01]))  # one bit flipped in the CRC
+    wait_for(lambda: counters.bad_crc == 2, what="bad CRC dropped")
+    line.write(framed(bytes.fromhex("050407D00003")))  # another slave on the bus
+    wait_for(lambda: counters.other_slave == 1, what="other slave ignored")
+    line.write(bytes(range(256)) * 40)  # a 10 kB flood without a gap
+    wait_for(lambda: counters.overruns >= 1, what="flood dropped")
+    # nothing was answered to any of that: the next bytes on the line are the status reply
+    assert ask(line, READ_STATUS, 11)[:3] == bytes.fromhex("090406")
+    assert counters.frames_answered == 1
+
+
+def test_the_driver_still_works_after_noise(gripper, driver, line):
+    driver.activate()
+    line.write(bytes(range(256)) * 8)
+    wait_for(lambda: gripper.rtu.counters.overruns >= 1, what="flood dropped")
+    assert driver.close().width_m == 0
+
+
+# --- the URCap socket -----------------------------------------------------------------------
+class UrcapClient:
+    def __init__(self, address: str):
+        host, port = address.rsplit(":", 1)
+        self.sock = socket.create_connection((host, int(port)), timeout=5)
+        self.file = self.sock.makefile("rb")
+
+    def set(self, command: str) -> bytes:
+        self.sock.sendall(command.encode() + b"\n")
+        return self.sock.recv(3)
+
+    def get(self, name: str) -> int:
+        self.sock.sendall(f"GET {name}\n".encode())
+        reply_name, value = self.file.readline().decode().split()
+        assert reply_name == name
+        return int(value)
+
+    def raw(self, data: bytes) -> bytes:
+        self.sock.sendall(data)
+        return self.file.readline()
+
+
+@pytest.fixture
+def urcap(gripper):
+    client = UrcapClient(gripper.endpoints()["gripper_urcap"])
+    yield client
+    client.sock.close()
+
+
+def test_urcap_activate_and_grip_as_the_ur_rtde_helper_does(gripper, urcap):
+    assert urcap.get("STA") == 0
+    assert urcap.set("SET ACT 0") == b"ack" and urcap.set("SET ATR 0") == b"ack"
+    assert urcap.set("SET ACT 1") == b"ack"
+    wait_for(lambda: urcap.get("ACT") == 1 and urcap.get("STA") == 3, what="activated")
+    gripper.model.place_object(0.040)
+    assert urcap.set("SET POS 255 SPE 255 FOR 100 GTO 1") == b"ack"
+    assert urcap.get("PRE") == 255
+    wait_for(lambda: urcap.get("OBJ") != 0, what="fingers stopped")
+    assert urcap.get("OBJ") == 2
+    assert urcap.get("POS") == pytest.approx(255 - 0.040 / COUNT_M, abs=1)
+    assert urcap.get("FLT") == 0 and urcap.get("FOR") == 100
+
+
+def test_urcap_bad_lines_are_refused_and_the_socket_keeps_serving(gripper, urcap):
+    for line in (b"HELLO\n", b"GET\n", b"GET NOPE\n", b"SET POS\n", b"SET POS 256\n", b"SET POS -1\n",
+                 b"SET POS x\n", b"SET POS 1 POS 2\n", b"SET STA 3\n", b"\xff\xfe GET POS\n"):
+        assert urcap.raw(line) == b"?\n", line
+    assert urcap.raw(b"A" * 5000) == b"?\n"  # an endless line is refused once ...
+    urcap.sock.sendall(b"B" * 100 + b"\n")  # ... and dropped up to its newline
+    other = UrcapClient(gripper.endpoints()["gripper_urcap"])  # another client meanwhile
+    assert other.get("STA") == 0
+    other.sock.close()
+    assert urcap.get("POS") == 0
