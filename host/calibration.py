@@ -1,8 +1,13 @@
-"""Camera calibration files and the camera's pose from floor markers at known positions.
+"""Camera calibration: intrinsics from chessboard views, the camera's pose in the world from floor
+markers at known positions or a chessboard lying on the floor, and the files that hold them.
 
-A calibration is one JSON file per camera: image size, camera matrix and OpenCV distortion
-(intrinsics, from a lab calibration), and the world-to-camera rotation and translation (from
-`solve_pose_from_floor_markers`), with the reprojection error that solve reached.
+Files (JSON, one per camera, SI units, pixels for image quantities):
+- intrinsics (CameraIntrinsics, from `calibrate_intrinsics`): name, width_px, height_px,
+  camera_matrix (3x3 rows), distortion (OpenCV k1 k2 p1 p2 k3), reprojection_error_px (RMS over all
+  corners) and per_view_errors_px (view name -> RMS).
+- calibration (CameraCalibration, from `solve_pose_from_floor_markers` or
+  `solve_pose_from_floor_chessboard`): the same keys, then rvec and tvec (world -> camera, Rodrigues
+  and m) with the reprojection error of the pose solve. A calibration file also loads as intrinsics.
 """
 from __future__ import annotations
 
@@ -74,7 +79,7 @@ class CameraCalibration:
                        np.array(raw["camera_matrix"], np.float64).reshape(3, 3),
                        np.array(raw["distortion"], np.float64).reshape(-1), np.array(raw["rvec"], np.float64),
                        np.array(raw["tvec"], np.float64), float(raw.get("reprojection_error_px", "nan")))
-        except (KeyError, TypeError, ValueError) as error:
+        except (OSError, KeyError, TypeError, ValueError, AttributeError) as error:
             raise CalibrationError(f"{path}: not a camera calibration ({error})") from error
 
 
@@ -97,6 +102,12 @@ def solve_pose_from_floor_markers(name: str, width_px: int, height_px: int, came
         raise CalibrationError(f"{name}: {len(ids)} known floor markers in view; the pose needs at least 2")
     world = np.vstack([floor_marker_corners(*known[i], marker_size_m) for i in ids])
     pixels = np.vstack([np.asarray(detected[i], np.float64).reshape(4, 2) for i in ids])
+    return _solve_pose(name, width_px, height_px, camera_matrix, distortion, world, pixels)
+
+
+def _solve_pose(name: str, width_px: int, height_px: int, camera_matrix: np.ndarray, distortion: np.ndarray,
+                world: np.ndarray, pixels: np.ndarray) -> CameraCalibration:
+    """The pose that maps the world points onto their pixels, refined by Levenberg-Marquardt."""
     ok, rvec, tvec = cv2.solvePnP(world, pixels, camera_matrix, distortion, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise CalibrationError(f"{name}: solvePnP failed")
@@ -106,3 +117,179 @@ def solve_pose_from_floor_markers(name: str, width_px: int, height_px: int, came
     residual = np.linalg.norm(calibration.project(world) - pixels, axis=1)
     return CameraCalibration(name, width_px, height_px, camera_matrix, distortion, rvec.reshape(3), tvec.reshape(3),
                              float(np.sqrt(np.mean(residual ** 2))))
+
+# Chessboard corners: the sector-based detector (more robust to blur and noise than the classic one),
+# with its own sub-pixel refinement (CALIB_CB_ACCURACY: 0.05-0.1 px on the emulated views, no better
+# with cornerSubPix after it) and image normalisation for uneven light. CALIB_CB_EXHAUSTIVE is left
+# out: it found steep views that the default search rejects, but with the grid misplaced by pixels.
+CHESSBOARD_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
+DEFAULT_SQUARES = (8, 6)
+DEFAULT_SQUARE_M = 0.035
+MIN_VIEWS = 6  # OpenCV needs 3; the principal point and k2 are poorly pinned down with fewer than ~6 views
+# A view whose RMS is this many times the median (and above OUTLIER_FLOOR_PX) had its corners misplaced
+# (a blurred or partly hidden board): it is dropped and the calibration run again without it.
+OUTLIER_FACTOR = 4.0
+OUTLIER_FLOOR_PX = 0.5
+CALIBRATION_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """A camera's lens, without its pose: the intrinsics file. Same JSON keys as a CameraCalibration
+    (so a full calibration file also loads as intrinsics), plus what the calibration measured."""
+    name: str
+    width_px: int
+    height_px: int
+    camera_matrix: np.ndarray  # 3x3
+    distortion: np.ndarray  # k1 k2 p1 p2 k3
+    reprojection_error_px: float = float("nan")  # RMS over every corner of every view used
+    per_view_errors_px: dict[str, float] | None = None  # view name -> RMS
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "width_px": self.width_px, "height_px": self.height_px,
+                "camera_matrix": self.camera_matrix.tolist(), "distortion": self.distortion.tolist(),
+                "reprojection_error_px": self.reprojection_error_px,
+                "per_view_errors_px": self.per_view_errors_px or {}}
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> CameraIntrinsics:
+        try:
+            raw = json.loads(Path(path).read_text())
+            matrix = np.array(raw["camera_matrix"], np.float64).reshape(3, 3)
+            distortion = np.array(raw["distortion"], np.float64).reshape(-1)
+            if distortion.size not in (4, 5, 8, 12, 14) or not np.isfinite(matrix).all():
+                raise ValueError(f"{distortion.size} distortion coefficients or a non-finite camera matrix")
+            return cls(str(raw["name"]), int(raw["width_px"]), int(raw["height_px"]), matrix, distortion,
+                       float(raw.get("reprojection_error_px", "nan")),
+                       {str(k): float(v) for k, v in raw.get("per_view_errors_px", {}).items()})
+        except (OSError, KeyError, TypeError, ValueError, AttributeError) as error:
+            raise CalibrationError(f"{path}: not a camera intrinsics file ({error})") from error
+
+
+@dataclass(frozen=True)
+class ChessboardCalibration:
+    intrinsics: CameraIntrinsics
+    rejected: dict[str, str]  # view -> why it was not used
+    board_poses: dict[str, tuple[np.ndarray, np.ndarray]]  # view -> board-to-camera rvec, tvec
+    standard_deviations: dict[str, float]  # fx fy cx cy (px), k1 k2 p1 p2 k3: OpenCV's estimate
+
+
+def chessboard_object_points(squares: tuple[int, int], square_m: float) -> np.ndarray:
+    """The inner corners in the board's frame (z = 0), row-major as OpenCV reports them."""
+    along, across = squares[0] - 1, squares[1] - 1
+    b, a = np.mgrid[0:across, 0:along]
+    return np.column_stack([a.ravel(), b.ravel(), np.zeros(a.size)]).astype(np.float32) * square_m
+
+
+def find_chessboard(image: np.ndarray, squares: tuple[int, int] = DEFAULT_SQUARES) -> np.ndarray | None:
+    """The (N, 2) inner corners of a board of squares[0] x squares[1] squares, or None if not found whole."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    found, corners = cv2.findChessboardCornersSB(image, (squares[0] - 1, squares[1] - 1), flags=CHESSBOARD_FLAGS)
+    return corners.reshape(-1, 2).astype(np.float64) if found else None
+
+
+def calibrate_intrinsics(name: str, views: dict[str, np.ndarray], squares: tuple[int, int] = DEFAULT_SQUARES,
+                         square_m: float = DEFAULT_SQUARE_M, fix_k3: bool = True) -> ChessboardCalibration:
+    """Camera matrix and distortion from images of a chessboard held at various poses (view name ->
+    image). Views without the whole board are rejected; fix_k3 keeps k3 at 0 (a normal lens: k3
+    fitted from a small board mostly trades off against k1 and k2)."""
+    sizes = {n: image.shape[:2] for n, image in views.items()}
+    if len(set(sizes.values())) > 1:
+        listed = ", ".join(f"{n} {w}x{h}" for n, (h, w) in sorted(sizes.items()))
+        raise CalibrationError(f"{name}: the views are not all the same size ({listed})")
+    corners, rejected = {}, {}
+    for view_name in sorted(views):
+        found = find_chessboard(views[view_name], squares)
+        if found is None:
+            rejected[view_name] = "board not found"
+        else:
+            corners[view_name] = found
+    height, width = next(iter(sizes.values()), (0, 0))
+    result = _calibrate(name, width, height, corners, rejected, len(views), squares, square_m, fix_k3)
+    errors = result.intrinsics.per_view_errors_px
+    limit = max(OUTLIER_FACTOR * float(np.median(list(errors.values()))), OUTLIER_FLOOR_PX)
+    outliers = {n: f"reprojection error {e:.2f} px, above {limit:.2f} px" for n, e in errors.items() if e > limit}
+    if not outliers:
+        return result
+    kept = {n: c for n, c in corners.items() if n not in outliers}
+    return _calibrate(name, width, height, kept, {**rejected, **outliers}, len(views), squares, square_m, fix_k3)
+
+
+def _calibrate(name: str, width: int, height: int, corners: dict[str, np.ndarray], rejected: dict[str, str],
+               view_count: int, squares: tuple[int, int], square_m: float, fix_k3: bool) -> ChessboardCalibration:
+    if len(corners) < MIN_VIEWS:
+        raise CalibrationError(f"{name}: {len(corners)} usable views of {view_count} (the board of {squares[0]}x"
+                               f"{squares[1]} squares not found or its corners misplaced in the others); the "
+                               f"calibration needs at least {MIN_VIEWS}")
+    board = chessboard_object_points(squares, square_m)
+    rms, matrix, distortion, rvecs, tvecs, deviations, _, per_view = cv2.calibrateCameraExtended(
+        [board] * len(corners), [c.astype(np.float32) for c in corners.values()], (width, height), None, None,
+        flags=cv2.CALIB_FIX_K3 if fix_k3 else 0, criteria=CALIBRATION_CRITERIA)
+    intrinsics = CameraIntrinsics(name, width, height, matrix, distortion.reshape(-1)[:5], float(rms),
+                                  {n: float(e) for n, e in zip(corners, per_view.reshape(-1))})
+    poses = {n: (r.reshape(3), t.reshape(3)) for n, r, t in zip(corners, rvecs, tvecs)}
+    names = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"]
+    return ChessboardCalibration(intrinsics, rejected, poses,
+                                 dict(zip(names, map(float, deviations.reshape(-1)[:len(names)]))))
+
+
+def load_views(paths) -> dict[str, np.ndarray]:
+    """Images by file name, grayscale; CalibrationError names a file that is not a readable image."""
+    views = {}
+    for path in map(Path, paths):
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise CalibrationError(f"{path}: not a readable image")
+        views[path.name] = image
+    return views
+
+
+def floor_chessboard_corners(x_m: float, y_m: float, yaw_rad: float, squares: tuple[int, int] = DEFAULT_SQUARES,
+                             square_m: float = DEFAULT_SQUARE_M) -> np.ndarray:
+    """The inner corners of a chessboard lying on the floor, centred at (x_m, y_m) with its long side
+    along yaw_rad: row-major, the squares[0] - 1 along yaw first (as OpenCV orders a board it finds)."""
+    along, across = squares[0] - 1, squares[1] - 1
+    b, a = np.mgrid[0:across, 0:along]
+    a = (a.ravel() - (along - 1) / 2) * square_m
+    b = (b.ravel() - (across - 1) / 2) * square_m
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.column_stack([x_m + c * a - s * b, y_m + s * a + c * b, np.zeros(a.size)])
+
+
+def solve_pose_from_floor_chessboard(intrinsics: CameraIntrinsics, image: np.ndarray,
+                                     board: tuple[float, float, float], squares: tuple[int, int] = DEFAULT_SQUARES,
+                                     square_m: float = DEFAULT_SQUARE_M,
+                                     image_right_heading_rad: float | None = None) -> CameraCalibration:
+    """The camera's pose from a chessboard lying on the floor at board = (x_m, y_m, yaw_rad).
+
+    A board of even x even squares looks the same turned by 180 degrees, so the corners OpenCV finds
+    fit two camera poses equally; image_right_heading_rad (roughly where the image's x axis points
+    on the floor, e.g. the cell file's camera yaw) picks one. Mirrored orderings put the camera under
+    the floor and are discarded."""
+    found = find_chessboard(image, squares)
+    if found is None:
+        raise CalibrationError(f"{intrinsics.name}: no {squares[0]}x{squares[1]} chessboard found in the image")
+    along, across = squares[0] - 1, squares[1] - 1
+    grid = found.reshape(across, along, 2)
+    world = floor_chessboard_corners(*board, squares, square_m)
+    candidates = []
+    for ordering in (grid, grid[::-1, ::-1], grid[::-1, :], grid[:, ::-1]):
+        pose = _solve_pose(intrinsics.name, intrinsics.width_px, intrinsics.height_px, intrinsics.camera_matrix,
+                           intrinsics.distortion, world, ordering.reshape(-1, 2))
+        if pose.position_m[2] > 0:
+            candidates.append(pose)
+    if not candidates:
+        raise CalibrationError(f"{intrinsics.name}: no camera pose above the floor fits the chessboard")
+    best_error = min(c.reprojection_error_px for c in candidates)
+    candidates = [c for c in candidates if c.reprojection_error_px <= 2 * best_error + 0.5]
+    if len(candidates) > 1:
+        if image_right_heading_rad is None:
+            raise CalibrationError(f"{intrinsics.name}: the chessboard fits {len(candidates)} camera poses; give the "
+                                   "camera's approximate yaw to choose")
+        candidates.sort(key=lambda c: abs(np.remainder(
+            np.arctan2(c.rotation[0, 1], c.rotation[0, 0]) - image_right_heading_rad + np.pi, 2 * np.pi) - np.pi))
+    return candidates[0]
