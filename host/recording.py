@@ -205,6 +205,8 @@ class Recorder:
     IMMEDIATE_KINDS = frozenset({"meta", "trial", "event"})
 
     def __init__(self, path: str | Path, *, flush_interval_s: float = 0.5, overwrite: bool = False):
+        if not flush_interval_s > 0:
+            raise ValueError(f"flush_interval_s must be positive, got {flush_interval_s!r}")
         self.path = Path(path)
         self._file = open(self.path, "w" if overwrite else "x", encoding="utf-8")
         self._start_monotonic_s = time.monotonic()

@@ -3,6 +3,8 @@ wrong field fails when it is written, a killed run's file still reads, threads n
 and the plot tool writes PNGs that decode."""
 import json
 import math
+import subprocess
+import sys
 import threading
 import time
 import warnings
@@ -120,6 +122,8 @@ def test_a_run_starts_with_meta_keeps_old_files_and_ends_at_close(tmp_path):
         recorder.record("event", text="too late")
     with pytest.raises(FileExistsError):
         Recorder(path)
+    with pytest.raises(ValueError, match="flush_interval_s must be positive"):
+        Recorder(tmp_path / "other.jsonl", flush_interval_s=0)
     with Recorder(path, overwrite=True) as recorder:
         recorder.record("meta", **{**META, "mode": "single"})
     assert [r["mode"] for r in read_recording(path)] == ["single"]
@@ -137,6 +141,36 @@ def test_records_reach_the_file_while_the_run_goes_on(tmp_path):
         while len(path.read_text().splitlines()) < 6 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert len(read_recording(path)) == 6
+
+
+KEEPS_RECORDING = """
+import sys
+from floorloop.host.recording import Recorder
+with Recorder(sys.argv[1]) as recorder:
+    recorder.record("meta", cell="default", mode="single", arena={"length_m": 6.0, "width_m": 3.0}, targets={},
+                    obstacles=[], robots=[0], started="2026-12-12T09:30:00+00:00")
+    step = 0
+    while True:
+        recorder.record("truth", robot_id=0, x_m=step * 1e-4, y_m=1.0, heading_rad=0.0)
+        step += 1
+"""
+
+
+def test_a_killed_run_reads_back_up_to_its_last_flush(tmp_path):
+    path = tmp_path / "killed.jsonl"
+    process = subprocess.Popen([sys.executable, "-c", KEEPS_RECORDING, str(path)])
+    try:
+        deadline = time.monotonic() + 30
+        while (not path.exists() or path.stat().st_size < 100_000) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        process.kill()
+        process.wait(timeout=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TruncatedRecordingWarning)  # the kill may cut a line
+        records = read_recording(path)
+    assert records[0]["kind"] == "meta" and len(records) > 1000
+    assert [r["x_m"] for r in records[1:]] == pytest.approx([i * 1e-4 for i in range(len(records) - 1)])
 
 
 def write_lines(path, lines: list[bytes]) -> None:
