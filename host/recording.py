@@ -25,6 +25,8 @@ import numpy as np
 MODES = ("parallel", "sequential", "single")
 ESTIMATE_SOURCES = ("camera", "filter", "odometry")
 MEASURED_AGAINST = ("truth", "estimate")
+# Issue 5's bars on the mean final position error of each mode.
+MEAN_ERROR_BAR_M = {"single": 0.003, "parallel": 0.005, "sequential": 0.005}
 
 
 class RecordingError(ValueError):

@@ -453,3 +453,11 @@ def test_the_estimate_error_is_against_the_truth_at_the_estimate_s_time(tmp_path
     assert source == "camera"
     assert rows[:, 0] == pytest.approx(expected_times)
     assert rows[:, 1] == pytest.approx(np.full(len(expected_times), 0.003), abs=1e-12)
+
+
+def test_lines_break_only_at_gaps_of_the_track_s_own_rate():
+    fast = np.array([[t, t, 0.0] for t in [0.0, 0.1, 0.2, 0.3, 1.5, 1.6]])
+    assert np.isnan(plot.break_at_gaps(fast)[4]).all() and len(plot.break_at_gaps(fast)) == 7
+    slow = np.array([[t, t, 0.0] for t in [0.0, 1.0, 2.0, 3.0, 4.0, 14.0, 15.0]])  # recorded at 1 Hz
+    broken = plot.break_at_gaps(slow)
+    assert len(broken) == 8 and np.isnan(broken[5]).all()

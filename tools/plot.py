@@ -18,19 +18,20 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from floorloop.host.recording import RecordingError, read_recording, split_parts, summarize, summary_table
+from floorloop.host.recording import (MEAN_ERROR_BAR_M, RecordingError, read_recording, split_parts, summarize,
+                                      summary_table)
 
 DPI = 100
 # Inches at DPI: trajectories 1200 x 650 px, the charts 1200 x 500 px.
 TRAJECTORY_SIZE_IN = (12.0, 6.5)
 CHART_SIZE_IN = (12.0, 5.0)
-# The issue's bars on the mean final error.
-ERROR_BAR_M = {"single": 0.003, "parallel": 0.005, "sequential": 0.005}
 # The estimate drawn for a robot: the best one it has.
 ESTIMATE_PREFERENCE = ("filter", "camera", "odometry")
-# Longer than this without a sample is a gap (a camera dropout, a robot left out of a part): lines
-# break there rather than draw a straight segment nobody measured.
-MAX_SAMPLE_GAP_S = 0.5
+# A pause between samples longer than this, or than GAP_INTERVALS of the track's usual interval, is a
+# gap (a camera dropout, a robot idle in a part): lines break there rather than draw a straight segment
+# nobody measured, and no truth is interpolated across it.
+MIN_GAP_S = 0.5
+GAP_INTERVALS = 5
 
 
 def robot_colours(meta: dict, records: list[dict]) -> dict[int, str]:
@@ -55,9 +56,15 @@ def best_estimate(records: list[dict], robot_id: int) -> tuple[str | None, np.nd
     return None, np.empty((0, 3))
 
 
+def gap_s(times_s: np.ndarray) -> float:
+    """The shortest pause between samples that counts as a gap in this track."""
+    intervals = np.diff(times_s)
+    return max(MIN_GAP_S, GAP_INTERVALS * float(np.median(intervals))) if len(intervals) else MIN_GAP_S
+
+
 def break_at_gaps(track: np.ndarray) -> np.ndarray:
-    """The track with a row of NaN wherever samples are more than MAX_SAMPLE_GAP_S apart."""
-    gaps = np.flatnonzero(np.diff(track[:, 0]) > MAX_SAMPLE_GAP_S) + 1
+    """The track (time in its first column) with a row of NaN in each gap."""
+    gaps = np.flatnonzero(np.diff(track[:, 0]) > gap_s(track[:, 0])) + 1
     return np.insert(track, gaps, np.nan, axis=0)
 
 
@@ -89,7 +96,8 @@ def plot_trajectories(meta: dict, records: list[dict], colours: dict[int, str]) 
         source, estimate = best_estimate(records, robot_id)
         if not len(truth) and not len(estimate):
             continue
-        sources.add(source)
+        if source:
+            sources.add(source)
         for track, width, style in ((truth, 1.6, "-"), (estimate, 1.0, "--")):
             drawn = break_at_gaps(track)
             ax.plot(drawn[:, 1], drawn[:, 2], color=colour, linewidth=width, linestyle=style)
@@ -98,7 +106,7 @@ def plot_trajectories(meta: dict, records: list[dict], colours: dict[int, str]) 
         ax.plot(*track[0, 1:], marker="o", color=colour, markersize=7)
         ax.plot(*track[-1, 1:], marker="X", color=colour, markersize=9, markeredgecolor="black")
         handles.append(Line2D([], [], color=colour, linewidth=3, label=f"robot {robot_id}"))
-    estimate_label = "estimate (" + ", ".join(sorted(s for s in sources if s)) + ")"
+    estimate_label = "estimate" + (f" ({', '.join(sorted(sources))})" if sources else "")
     handles += [Line2D([], [], color="black", linewidth=1.6, label="truth"),
                 Line2D([], [], color="black", linewidth=1.0, linestyle="--", label=estimate_label),
                 Line2D([], [], color="black", marker="o", linestyle="none", label="start"),
@@ -133,7 +141,7 @@ def plot_final_errors(meta: dict, trials: list[dict], colours: dict[int, str]) -
             bar.set_hatch("xx")
             bar.set_edgecolor("red")
     mean_mm, p95_mm = errors_mm.mean(), np.percentile(errors_mm, 95)
-    bar_mm = ERROR_BAR_M[meta["mode"]] * 1e3
+    bar_mm = MEAN_ERROR_BAR_M[meta["mode"]] * 1e3
     reference_lines = [(mean_mm, "tab:blue", "--", f"mean {mean_mm:.2f} mm"),
                        (p95_mm, "tab:orange", ":", f"p95 {p95_mm:.2f} mm"),
                        (bar_mm, "red", "-", f"bar {bar_mm:.0f} mm ({meta['mode']})")]
@@ -165,7 +173,7 @@ def plot_final_errors(meta: dict, trials: list[dict], colours: dict[int, str]) -
 
 def estimate_errors(records: list[dict], robot_id: int) -> tuple[str | None, np.ndarray]:
     """Rows of (t_s, error_m): each estimate against the truth interpolated at its time, where truth
-    samples no more than MAX_SAMPLE_GAP_S apart bracket it (no extrapolation, no bridging of gaps)."""
+    samples bracket it with no gap between them (no extrapolation, no bridging of gaps)."""
     truth = poses(records, "truth", robot_id)
     source, estimate = best_estimate(records, robot_id)
     if len(truth) < 2 or not len(estimate):
@@ -173,7 +181,7 @@ def estimate_errors(records: list[dict], robot_id: int) -> tuple[str | None, np.
     after = np.searchsorted(truth[:, 0], estimate[:, 0])
     inside = (after > 0) & (after < len(truth))
     after_inside = after[inside]
-    inside[inside] = truth[after_inside, 0] - truth[after_inside - 1, 0] <= MAX_SAMPLE_GAP_S
+    inside[inside] = truth[after_inside, 0] - truth[after_inside - 1, 0] <= gap_s(truth[:, 0])
     t_s = estimate[inside, 0]
     true_x = np.interp(t_s, truth[:, 0], truth[:, 1])
     true_y = np.interp(t_s, truth[:, 0], truth[:, 2])
