@@ -1,0 +1,109 @@
+"""A device model behind a pymodbus Modbus TCP server in a thread of its own.
+
+The model keeps its own state; pymodbus's simulator registers are only the window onto it: the
+server's action hook copies the model into the block before every read and hands every write to
+the model. Coils and discrete inputs are one 16-bit block each (bits past the model's count read
+0 and refuse writes); registers past the model's counts are illegal data addresses, as pymodbus
+answers them. Every unit id is answered, as most Modbus TCP devices do."""
+from __future__ import annotations
+
+import asyncio
+import threading
+from dataclasses import dataclass
+from typing import Protocol
+
+from pymodbus.constants import ExcCodes
+from pymodbus.server import ModbusTcpServer
+from pymodbus.simulator import DataType, SimData, SimDevice
+
+BITS_PER_BLOCK = 16
+COIL_CODES, DISCRETE_INPUT_CODES = (1, 5, 15), (2,)
+HOLDING_CODES, INPUT_REGISTER_CODES = (3, 6, 16, 22, 23), (4,)
+
+
+class RegisterModel(Protocol):
+    """What a device model offers its Modbus server. Writes raise ValueError for a value the
+    device refuses (answered with exception 03)."""
+    coil_count: int
+    discrete_input_count: int
+    holding_register_count: int
+    input_register_count: int
+
+    def coils(self) -> list[bool]: ...
+    def discrete_inputs(self) -> list[bool]: ...
+    def holding_registers(self) -> list[int]: ...
+    def input_registers(self) -> list[int]: ...
+    def write_coil(self, address: int, value: bool) -> None: ...
+    def write_holding_register(self, address: int, value: int) -> None: ...
+
+
+@dataclass(frozen=True)
+class ModbusTcpConfig:
+    host: str = "127.0.0.1"
+    port: int = 5020  # 502 needs privileges; 0 picks a free port
+
+
+def _bits_register(bits: list[bool]) -> int:
+    return sum(1 << i for i, bit in enumerate(bits[:BITS_PER_BLOCK]) if bit)
+
+
+class ModbusTcpDevice:
+    def __init__(self, model: RegisterModel, config: ModbusTcpConfig = ModbusTcpConfig()):
+        if max(model.coil_count, model.discrete_input_count) > BITS_PER_BLOCK:
+            raise ValueError("more than 16 coils or discrete inputs")
+        self.model = model
+        self.config = config
+        self._loop = asyncio.new_event_loop()
+        self._server: ModbusTcpServer | None = None
+        self._thread = threading.Thread(target=self._loop.run_forever, name="modbus-tcp-device", daemon=True)
+        self.address: tuple[str, int] | None = None
+
+    def _sim_device(self) -> SimDevice:
+        def registers(count: int) -> list[SimData]:
+            return [SimData(0, count=count, values=0, datatype=DataType.REGISTERS)]
+
+        bits = [SimData(0, count=BITS_PER_BLOCK, values=False, datatype=DataType.BITS)]
+        return SimDevice(0, simdata=(bits, list(bits), registers(self.model.holding_register_count),
+                                     registers(self.model.input_register_count)), action=self._action)
+
+    async def _action(self, function_code: int, start_address: int, address: int, count: int,
+                      registers: list[int], set_values: list[int] | list[bool] | None) -> ExcCodes | None:
+        model = self.model
+        try:
+            if set_values is not None:
+                if function_code in COIL_CODES:
+                    if address + len(set_values) > model.coil_count:
+                        return ExcCodes.ILLEGAL_ADDRESS
+                    for i, value in enumerate(set_values):
+                        model.write_coil(address + i, bool(value))
+                else:
+                    for i, value in enumerate(set_values):
+                        model.write_holding_register(address + i, int(value))
+            # refresh the window from the model (reads, and the read half of function 23)
+            if function_code in COIL_CODES:
+                registers[0] = _bits_register(model.coils())
+            elif function_code in DISCRETE_INPUT_CODES:
+                registers[0] = _bits_register(model.discrete_inputs())
+            elif function_code in HOLDING_CODES:
+                registers[:model.holding_register_count] = model.holding_registers()
+            elif function_code in INPUT_REGISTER_CODES:
+                registers[:model.input_register_count] = model.input_registers()
+        except ValueError:
+            return ExcCodes.ILLEGAL_VALUE
+        return None
+
+    def start(self) -> None:
+        self._thread.start()
+        asyncio.run_coroutine_threadsafe(self._listen(), self._loop).result(timeout=10)
+
+    async def _listen(self) -> None:
+        self._server = ModbusTcpServer(self._sim_device(), address=(self.config.host, self.config.port))
+        await self._server.serve_forever(background=True)
+        self.address = self._server.transport.sockets[0].getsockname()[:2]
+
+    def stop(self) -> None:
+        if self._server is not None:
+            asyncio.run_coroutine_threadsafe(self._server.shutdown(), self._loop).result(timeout=10)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=5)
+        self._loop.close()
