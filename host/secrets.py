@@ -1,4 +1,4 @@
-"""Robot keys and the Wi-Fi password: from a secrets file (TOML) or the environment, never the cell file.
+"""Robot keys, the Wi-Fi and MiR passwords: from a secrets file (TOML) or the environment, never the cell file.
 
     [wifi]
     password = "..."
@@ -6,7 +6,12 @@
     [robots.3]
     key = "000102...1f"        # 64 hex digits: the robot's 32-byte protocol key
 
-The environment overrides the file: FLOORLOOP_WIFI_PASSWORD, FLOORLOOP_ROBOT_<id>_KEY.
+    [mir]
+    user = "Distributor"       # the MiR web/REST user
+    password = "..."           # its plain password (the driver hashes it as the robot expects)
+
+The environment overrides the file: FLOORLOOP_WIFI_PASSWORD, FLOORLOOP_ROBOT_<id>_KEY,
+FLOORLOOP_MIR_USER, FLOORLOOP_MIR_PASSWORD.
 """
 from __future__ import annotations
 
@@ -27,12 +32,20 @@ class SecretsError(ValueError):
 class Secrets:
     wifi_password: str | None = None
     robot_keys: dict[int, bytes] = field(default_factory=dict)
+    mir_user: str | None = None
+    mir_password: str | None = None
 
     def robot_key(self, robot_id: int) -> bytes:
         try:
             return self.robot_keys[robot_id]
         except KeyError:
             raise SecretsError(f"no key for robot {robot_id} in the secrets file or FLOORLOOP_ROBOT_{robot_id}_KEY")
+
+    def mir_credentials(self) -> tuple[str, str]:
+        if self.mir_user is None or self.mir_password is None:
+            raise SecretsError("no MiR user and password: [mir] user/password in the secrets file, "
+                               "or FLOORLOOP_MIR_USER and FLOORLOOP_MIR_PASSWORD")
+        return self.mir_user, self.mir_password
 
 
 def parse_key(text: str, where: str) -> bytes:
@@ -62,4 +75,7 @@ def load_secrets(path: str | os.PathLike | None = None, environ: dict[str, str] 
             if robot_id.isdigit():
                 keys[int(robot_id)] = parse_key(value, name)
     password = environ.get("FLOORLOOP_WIFI_PASSWORD", raw.get("wifi", {}).get("password"))
-    return Secrets(wifi_password=password, robot_keys=keys)
+    mir = raw.get("mir", {})
+    return Secrets(wifi_password=password, robot_keys=keys,
+                   mir_user=environ.get("FLOORLOOP_MIR_USER", mir.get("user")),
+                   mir_password=environ.get("FLOORLOOP_MIR_PASSWORD", mir.get("password")))

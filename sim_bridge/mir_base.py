@@ -18,6 +18,7 @@ from .physics import Pose, advance
 ROBOT_POSITION = 0
 CHARGING_STATION = 20
 CHARGING_STATION_ENTRY = 21
+CONTACT_REACH_M = 0.05  # how far the base may roll on a charger before its contacts separate
 
 
 @dataclass(frozen=True)
@@ -244,7 +245,7 @@ class MirBase:
         self._rebuild_grid()
         self.nav_state = NavState.IDLE
         self._goal: _Goal | None = None
-        self._docked_at: str | None = None
+        self._docked_at: NamedPosition | None = None
         self.hold = False  # paused, e-stopped or in error: the base brakes and keeps its goal
 
     # --- localisation -------------------------------------------------------------------------
@@ -326,7 +327,7 @@ class MirBase:
 
     def docked_at(self) -> str | None:
         """The charger whose contacts the base sits on, or None."""
-        return self._docked_at
+        return None if self._docked_at is None else self._docked_at.name
 
     def _path_ahead_blocked(self, lookahead_m: float = 1.5) -> bool:
         if self._goal is None or self._goal.dock is not None or not self.extra_obstacles:
@@ -384,7 +385,7 @@ class MirBase:
                 self.nav_state = NavState.ARRIVED
                 dock = self._goal.dock
                 if dock is not None and dock.type_id == CHARGING_STATION:
-                    self._docked_at = dock.name
+                    self._docked_at = dock
                 self._goal = None
             else:
                 want_linear, want_angular = self._command(dt_s)
@@ -396,8 +397,9 @@ class MirBase:
         if self.linear_m_s or self.angular_rad_s:
             self.truth = advance(self.truth, self.linear_m_s, self.angular_rad_s, dt_s)
             self.moved_m += abs(self.linear_m_s) * dt_s
-            if self._docked_at is not None and self.linear_m_s:
-                self._docked_at = None  # driving off the contacts
+            dock = self._docked_at
+            if dock is not None and math.hypot(self.truth.x_m - dock.x_m, self.truth.y_m - dock.y_m) > CONTACT_REACH_M:
+                self._docked_at = None  # driven off the contacts
         self._step_battery(dt_s)
 
     def _step_battery(self, dt_s: float) -> None:

@@ -1,0 +1,452 @@
+"""The host's driver of a MiR base: its REST API v2.0.0 (stdlib HTTP) and its Modbus TCP map (pymodbus).
+
+    mir = MirClient("http://192.168.12.20", user, password)
+    mir.status().battery_percent
+    entry = mir.move_to("Station_A")          # queues a move mission and waits until Done
+    mir.dock_and_charge("Charger_1", until_percent=90.0)
+
+Units are SI at this interface (m, rad, s); the robot's degrees are converted here. The driver
+keeps its own missions (group "floorloop") on the robot and creates them when they are missing,
+as fleet managers do, so it needs nothing but a robot's stock setup.
+"""
+from __future__ import annotations
+
+import base64
+import hashlib
+import http.client
+import json
+import math
+import socket
+import struct
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from typing import Any, Callable
+
+API_PREFIX = "/api/v2.0.0/"
+TERMINAL_STATES = ("Done", "Aborted")
+CHARGING_TEXT = "Charging... Waiting for new mission..."
+MISSION_GROUP = "floorloop"
+IDEMPOTENT = ("GET", "PUT", "DELETE")
+
+
+class MirError(RuntimeError):
+    """Base of the driver's errors."""
+
+
+class MirConnectionError(MirError):
+    """The robot did not answer (refused, timed out, reset) after the retries."""
+
+
+class MirApiError(MirError):
+    """The robot answered with an error: HTTP status and its error_code / error_human."""
+
+    def __init__(self, status: int, error_code: str, error_human: str, method: str, resource: str):
+        super().__init__(f"{method} {resource}: HTTP {status} {error_code}: {error_human}")
+        self.status, self.error_code, self.error_human = status, error_code, error_human
+
+
+class MirMissionAborted(MirError):
+    """A queued mission ended Aborted; message is the robot's reason."""
+
+    def __init__(self, entry: "QueueEntry", robot_errors: tuple = ()):
+        reason = entry.message or "; ".join(e.description for e in robot_errors) or "no reason given"
+        super().__init__(f"mission queue entry {entry.id} aborted: {reason}")
+        self.entry = entry
+
+
+# --- typed results ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RobotError:
+    code: int
+    module: str
+    description: str
+
+
+@dataclass(frozen=True)
+class MirStatus:
+    state_id: int
+    state_text: str
+    mode_id: int
+    mission_text: str
+    battery_percent: float
+    battery_time_remaining_s: float
+    x_m: float
+    y_m: float
+    heading_rad: float
+    linear_m_s: float
+    angular_rad_s: float
+    mission_queue_id: int | None
+    map_id: str
+    robot_name: str
+    uptime_s: float
+    moved_m: float
+    distance_to_next_target_m: float
+    errors: tuple[RobotError, ...]
+
+    @classmethod
+    def from_json(cls, d: dict) -> "MirStatus":
+        position, velocity = d.get("position") or {}, d.get("velocity") or {}
+        return cls(state_id=int(d["state_id"]), state_text=str(d.get("state_text", "")), mode_id=int(d.get("mode_id", 0)),
+                   mission_text=str(d.get("mission_text", "")), battery_percent=float(d.get("battery_percentage", 0.0)),
+                   battery_time_remaining_s=float(d.get("battery_time_remaining", 0)),
+                   x_m=float(position.get("x", 0.0)), y_m=float(position.get("y", 0.0)),
+                   heading_rad=math.radians(float(position.get("orientation", 0.0))),
+                   linear_m_s=float(velocity.get("linear", 0.0)), angular_rad_s=math.radians(float(velocity.get("angular", 0.0))),
+                   mission_queue_id=d.get("mission_queue_id"), map_id=str(d.get("map_id", "")),
+                   robot_name=str(d.get("robot_name", "")), uptime_s=float(d.get("uptime", 0)), moved_m=float(d.get("moved", 0.0)),
+                   distance_to_next_target_m=float(d.get("distance_to_next_target", 0.0)),
+                   errors=tuple(RobotError(int(e.get("code", 0)), str(e.get("module", "")), str(e.get("description", "")))
+                                for e in d.get("errors") or []))
+
+    @property
+    def charging(self) -> bool:
+        return self.mission_text == CHARGING_TEXT or self.state_id == 8
+
+
+@dataclass(frozen=True)
+class MirPosition:
+    guid: str
+    name: str
+    x_m: float
+    y_m: float
+    heading_rad: float
+    type_id: int
+    map_id: str
+    parent_id: str | None
+
+    @classmethod
+    def from_json(cls, d: dict) -> "MirPosition":
+        return cls(str(d["guid"]), str(d["name"]), float(d["pos_x"]), float(d["pos_y"]), math.radians(float(d["orientation"])),
+                   int(d["type_id"]), str(d.get("map_id", "")), d.get("parent_id"))
+
+
+@dataclass(frozen=True)
+class MirMission:
+    guid: str
+    name: str
+
+
+@dataclass(frozen=True)
+class QueueEntry:
+    id: int
+    state: str
+    mission_id: str
+    message: str
+    ordered: str | None
+    started: str | None
+    finished: str | None
+
+    @classmethod
+    def from_json(cls, d: dict) -> "QueueEntry":
+        return cls(int(d["id"]), str(d["state"]), str(d.get("mission_id", "")), str(d.get("message") or ""),
+                   d.get("ordered"), d.get("started"), d.get("finished"))
+
+    @property
+    def finished_ok(self) -> bool:
+        return self.state == "Done"
+
+
+def auth_header(user: str, password: str) -> str:
+    """MiR's Basic auth: base64(user:sha256hex(password))."""
+    digest = hashlib.sha256(password.encode("utf-8")).hexdigest()
+    return "Basic " + base64.b64encode(f"{user}:{digest}".encode("utf-8")).decode("ascii")
+
+
+# The driver's own missions: (name, [(action_type, [(param id, value, variable or None)])]).
+_MISSIONS = {
+    "floorloop_move": [("move", [("position", None, "target"), ("retries", 10, None), ("distance_threshold", 0.1, None)])],
+    "floorloop_move_to_coordinate": [("move_to_position", [("x", 0.0, "x"), ("y", 0.0, "y"), ("orientation", 0.0, "orientation"),
+                                                           ("retries", 10, None), ("distance_threshold", 0.1, None)])],
+    "floorloop_dock_and_charge": [
+        ("move", [("position", None, "charger"), ("retries", 10, None), ("distance_threshold", 0.1, None)]),
+        ("docking", [("marker", None, "charger"), ("marker_type", None, None), ("retries", 10, None)]),
+        ("charging", [("minimum_time", None, None), ("minimum_percentage", None, "percent"),
+                      ("charge_until_new_mission", False, "until_new_mission")])],
+}
+
+
+class MirClient:
+    """One robot's REST API. Retries with exponential backoff when the robot does not answer or is
+    still booting (503); never on other HTTP errors, which raise MirApiError with the robot's text."""
+
+    def __init__(self, url: str, user: str, password: str, timeout_s: float = 5.0, retries: int = 3, backoff_s: float = 0.5,
+                 sleep: Callable[[float], None] = time.sleep):
+        url = url.rstrip("/")
+        if url.endswith("/api/v2.0.0"):
+            url = url[: -len("/api/v2.0.0")]
+        self.base_url = url + API_PREFIX
+        self._headers = {"Authorization": auth_header(user, password), "Accept-Language": "en_US",
+                         "Accept": "application/json", "Content-Type": "application/json"}
+        self.timeout_s, self.retries, self.backoff_s = timeout_s, retries, backoff_s
+        self._sleep = sleep
+        self._mission_guids: dict[str, str] = {}
+
+    # --- transport -------------------------------------------------------------------------
+    def request(self, method: str, resource: str, body: Any = None) -> Any:
+        data = None if body is None else json.dumps(body).encode("utf-8")
+        attempt = 0
+        while True:
+            request = urllib.request.Request(self.base_url + resource.lstrip("/"), data=data, method=method, headers=self._headers)
+            try:
+                with urllib.request.urlopen(request, timeout=self.timeout_s) as response:
+                    raw = response.read()
+                    return json.loads(raw) if raw and "json" in response.headers.get("Content-Type", "") else (raw.decode() or None)
+            except urllib.error.HTTPError as error:
+                status, payload = error.code, _error_payload(error)
+                if status != 503 or attempt >= self.retries:
+                    raise MirApiError(status, payload.get("error_code", ""), payload.get("error_human", error.reason),
+                                      method, resource) from None
+            except (urllib.error.URLError, http.client.HTTPException, ConnectionError, socket.timeout, TimeoutError) as error:
+                refused = isinstance(getattr(error, "reason", error), ConnectionRefusedError)
+                # A request that may have reached the robot is repeated only if repeating it is harmless.
+                if attempt >= self.retries or not (refused or method in IDEMPOTENT):
+                    raise MirConnectionError(f"{method} {self.base_url}{resource}: {getattr(error, 'reason', error)}") from None
+            self._sleep(self.backoff_s * 2 ** attempt)
+            attempt += 1
+
+    # --- status ----------------------------------------------------------------------------
+    def status(self) -> MirStatus:
+        return MirStatus.from_json(self.request("GET", "status"))
+
+    def pause(self) -> MirStatus:
+        return MirStatus.from_json(self.request("PUT", "status", {"state_id": 4}))
+
+    def resume(self) -> MirStatus:
+        return MirStatus.from_json(self.request("PUT", "status", {"state_id": 3}))
+
+    def clear_error(self) -> MirStatus:
+        """Clears the robot's errors; it then waits in Pause until resume()."""
+        return MirStatus.from_json(self.request("PUT", "status", {"clear_error": True}))
+
+    def relocalize(self, x_m: float, y_m: float, heading_rad: float) -> MirStatus:
+        position = {"x": x_m, "y": y_m, "orientation": math.degrees(math.atan2(math.sin(heading_rad), math.cos(heading_rad)))}
+        return MirStatus.from_json(self.request("PUT", "status", {"position": position}))
+
+    # --- missions and positions ------------------------------------------------------------
+    def missions(self) -> list[MirMission]:
+        return [MirMission(m["guid"], m["name"]) for m in self.request("GET", "missions")]
+
+    def mission_guid(self, name: str) -> str:
+        for mission in self.missions():
+            if mission.name == name:
+                return mission.guid
+        raise MirError(f"the robot has no mission named {name!r}")
+
+    def positions(self) -> list[MirPosition]:
+        return [self.position(p["guid"]) for p in self.request("GET", "positions")]
+
+    def position(self, guid: str) -> MirPosition:
+        return MirPosition.from_json(self.request("GET", f"positions/{guid}"))
+
+    def position_by_name(self, name: str) -> MirPosition:
+        for summary in self.request("GET", "positions"):
+            if summary["name"] == name:
+                return self.position(summary["guid"])
+        raise MirError(f"the robot has no position named {name!r}")
+
+    def chargers(self) -> list[MirPosition]:
+        return [p for p in self.positions() if p.type_id in (7, 20)]
+
+    # --- the queue -------------------------------------------------------------------------
+    def queue_mission(self, mission: str, parameters: dict[str, Any] | None = None, message: str = "") -> int:
+        """Queues a mission (by name or guid) with values for its variables; returns the queue id."""
+        guid = mission if mission in {m.guid for m in self.missions()} else self.mission_guid(mission)
+        body = {"mission_id": guid, "priority": 0, "message": message,
+                "parameters": [{"id": k, "value": v} for k, v in (parameters or {}).items()]}
+        return int(self.request("POST", "mission_queue", body)["id"])
+
+    def queue_entry(self, queue_id: int) -> QueueEntry:
+        return QueueEntry.from_json(self.request("GET", f"mission_queue/{queue_id}"))
+
+    def queue(self) -> list[tuple[int, str]]:
+        return [(int(e["id"]), str(e["state"])) for e in self.request("GET", "mission_queue")]
+
+    def cancel(self, queue_id: int) -> None:
+        self.request("DELETE", f"mission_queue/{queue_id}")
+
+    def cancel_all(self) -> None:
+        self.request("DELETE", "mission_queue")
+
+    def wait_for_mission(self, queue_id: int, timeout_s: float = 300.0, poll_s: float = 0.5,
+                         until: Callable[[MirStatus], bool] | None = None) -> QueueEntry:
+        """Polls until the entry is Done (returned) or Aborted (MirMissionAborted); with until, also
+        returns once until(status) holds while the entry runs (e.g. charging has begun)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            entry = self.queue_entry(queue_id)
+            if entry.state == "Done":
+                return entry
+            if entry.state == "Aborted":
+                raise MirMissionAborted(entry, self.status().errors)
+            if until is not None and entry.state == "Executing" and until(self.status()):
+                return entry
+            if time.monotonic() > deadline:
+                raise MirError(f"mission queue entry {queue_id} still {entry.state} after {timeout_s:g} s")
+            self._sleep(poll_s)
+
+    def run_mission(self, mission: str, parameters: dict[str, Any] | None = None, timeout_s: float = 300.0) -> QueueEntry:
+        return self.wait_for_mission(self.queue_mission(mission, parameters), timeout_s)
+
+    # --- the driver's own missions ---------------------------------------------------------
+    def ensure_missions(self) -> dict[str, str]:
+        """Creates the group and missions this driver queues, if the robot lacks them; returns name -> guid."""
+        if self._mission_guids:
+            return self._mission_guids
+        groups = {g["name"]: g["guid"] for g in self.request("GET", "mission_groups")}
+        group = groups.get(MISSION_GROUP) or self.request(
+            "POST", "mission_groups", {"name": MISSION_GROUP, "priority": 0, "feature": "default", "icon": ""})["guid"]
+        existing = {m.name: m.guid for m in self.missions()}
+        positions = self.request("GET", "positions")
+        offsets = self.request("GET", "docking_offsets")
+        for name, actions in _MISSIONS.items():
+            if name in existing:
+                continue
+            guid = self.request("POST", "missions", {"name": name, "group_id": group, "hidden": False})["guid"]
+            for priority, (action_type, params) in enumerate(actions, start=1):
+                body = []
+                for param_id, value, variable in params:
+                    if value is None and param_id in ("position", "marker") and positions:
+                        value = positions[0]["guid"]  # a placeholder: the queue entry gives the real one
+                    if value is None and param_id == "marker_type" and offsets:
+                        value = offsets[0]["guid"]
+                    body.append({"id": param_id, "value": value, "input_name": variable})
+                self.request("POST", f"missions/{guid}/actions",
+                             {"action_type": action_type, "mission_id": guid, "priority": priority, "parameters": body})
+            existing[name] = guid
+        self._mission_guids = {name: existing[name] for name in _MISSIONS}
+        return self._mission_guids
+
+    def move_to(self, position_name: str, timeout_s: float = 300.0) -> QueueEntry:
+        """Drives to a named position (the robot plans its path) and waits until it is there."""
+        target = self.position_by_name(position_name)
+        return self.run_mission(self.ensure_missions()["floorloop_move"], {"target": target.guid}, timeout_s)
+
+    def move_to_coordinate(self, x_m: float, y_m: float, heading_rad: float, timeout_s: float = 300.0) -> QueueEntry:
+        heading_deg = math.degrees(math.atan2(math.sin(heading_rad), math.cos(heading_rad)))
+        return self.run_mission(self.ensure_missions()["floorloop_move_to_coordinate"],
+                                {"x": x_m, "y": y_m, "orientation": heading_deg}, timeout_s)
+
+    def dock_and_charge(self, charger_name: str | None = None, until_percent: float | None = None,
+                        timeout_s: float = 600.0) -> QueueEntry:
+        """Drives to a charger, docks and charges. With until_percent it waits until the battery is there
+        (the mission is Done); without, it returns once charging has begun (the robot then charges until
+        the next mission)."""
+        charger = self.position_by_name(charger_name) if charger_name else next(iter(self.chargers()), None)
+        if charger is None:
+            raise MirError("the robot knows no charging station")
+        parameters = {"charger": charger.guid, "percent": until_percent, "until_new_mission": until_percent is None}
+        queue_id = self.queue_mission(self.ensure_missions()["floorloop_dock_and_charge"], parameters)
+        return self.wait_for_mission(queue_id, timeout_s, until=None if until_percent is not None else (lambda s: s.charging))
+
+    # --- PLC registers ---------------------------------------------------------------------
+    def register(self, number: int) -> float:
+        return float(self.request("GET", f"registers/{number}")["value"])
+
+    def set_register(self, number: int, value: float, label: str | None = None) -> float:
+        body = {"value": value} if label is None else {"value": value, "label": label}
+        return float(self.request("PUT", f"registers/{number}", body)["value"])
+
+
+def _error_payload(error: urllib.error.HTTPError) -> dict:
+    try:
+        payload = json.loads(error.read() or b"{}")
+    except (ValueError, OSError):
+        return {}
+    return payload if isinstance(payload, dict) else {}
+
+
+# --- Modbus TCP ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MirModbusStatus:
+    software_version: tuple[int, int, int]
+    mode_id: int
+    state_id: int
+    last_error_code: int
+    battery_percent: int
+    uptime_s: int
+    moved_m: float
+    x_m: float
+    y_m: float
+    heading_rad: float
+    missions_pending: int
+
+
+class MirModbus:
+    """The robot's Modbus TCP map (port 502 on the robot). Register numbers are MiR's (40001...);
+    the wire address is that minus wire_offset (1, as the robot's documentation says a PLC sends)."""
+
+    STATUS_FIRST, PLC_INT_FIRST, PLC_FLOAT_FIRST = 40001, 41001, 42001
+
+    def __init__(self, host: str, port: int = 502, wire_offset: int = 1, timeout_s: float = 3.0):
+        from pymodbus.client import ModbusTcpClient  # only Modbus users need pymodbus
+        self._client = ModbusTcpClient(host, port=port, timeout=timeout_s, retries=1)
+        self.wire_offset = wire_offset
+
+    def __enter__(self) -> "MirModbus":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def connect(self) -> None:
+        if not self._client.connect():
+            raise MirConnectionError(f"no Modbus TCP connection to {self._client.comm_params.host}:{self._client.comm_params.port}")
+
+    def close(self) -> None:
+        self._client.close()
+
+    def _check(self, response, what: str):
+        if response.isError():
+            raise MirError(f"Modbus {what}: exception code {getattr(response, 'exception_code', '?')}")
+        return response
+
+    def read_registers(self, number: int, count: int) -> list[int]:
+        return self._check(self._client.read_holding_registers(number - self.wire_offset, count=count),
+                           f"read {number}+{count}").registers
+
+    def status(self) -> MirModbusStatus:
+        w = self.read_registers(self.STATUS_FIRST, 19)
+        pair = lambda i, fmt: struct.unpack(fmt, struct.pack(">HH", w[i], w[i + 1]))[0]
+        return MirModbusStatus((w[0], w[1], w[2]), w[3], w[4], w[5], w[7], pair(8, ">i"), pair(10, ">f"), pair(12, ">f"),
+                               pair(14, ">f"), math.radians(pair(16, ">f")), w[18])
+
+    def plc_register(self, register: int) -> float:
+        """PLC register 1-100 (int32) or 101-200 (float32)."""
+        first = self.PLC_INT_FIRST + 2 * (register - 1) if register <= 100 else self.PLC_FLOAT_FIRST + 2 * (register - 101)
+        words = self.read_registers(first, 2)
+        return float(struct.unpack(">i" if register <= 100 else ">f", struct.pack(">HH", *words))[0])
+
+    def set_plc_register(self, register: int, value: float) -> None:
+        if register <= 100:
+            first, packed = self.PLC_INT_FIRST + 2 * (register - 1), struct.pack(">i", int(value))
+        else:
+            first, packed = self.PLC_FLOAT_FIRST + 2 * (register - 101), struct.pack(">f", value)
+        self._check(self._client.write_registers(first - self.wire_offset, list(struct.unpack(">HH", packed))),
+                    f"write register {register}")
+
+    def _pulse(self, coil: int) -> None:
+        self._check(self._client.write_coil(coil - self.wire_offset, True), f"coil {coil}")
+
+    def trigger_mission(self, coil: int) -> None:
+        """Queues the mission the robot links to this coil (1001-2000)."""
+        if not 1001 <= coil <= 2000:
+            raise ValueError("mission coils are 1001 to 2000")
+        self._pulse(coil)
+
+    def resume(self) -> None:
+        self._pulse(1)
+
+    def pause(self) -> None:
+        self._pulse(2)
+
+    def cancel_current(self) -> None:
+        self._pulse(3)
+
+    def clear_queue(self) -> None:
+        self._pulse(4)
+
+    def clear_error(self) -> None:
+        self._pulse(5)
