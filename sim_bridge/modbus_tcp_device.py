@@ -4,7 +4,8 @@ The model keeps its own state; pymodbus's simulator registers are only the windo
 server's action hook copies the model into the block before every read and hands every write to
 the model. Coils and discrete inputs are one 16-bit block each (bits past the model's count read
 0 and refuse writes); registers past the model's counts are illegal data addresses, as pymodbus
-answers them. Every unit id is answered, as most Modbus TCP devices do."""
+answers them. Input register 0x0100 holds the model's device type, so that a client can tell
+which kind of device it reached. Every unit id is answered, as most Modbus TCP devices do."""
 from __future__ import annotations
 
 import asyncio
@@ -13,12 +14,31 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from pymodbus.constants import ExcCodes
+from pymodbus.pdu import ExceptionResponse, ModbusPDU
 from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 BITS_PER_BLOCK = 16
 COIL_CODES, DISCRETE_INPUT_CODES = (1, 5, 15), (2,)
 HOLDING_CODES, INPUT_REGISTER_CODES = (3, 6, 16, 22, 23), (4,)
+DEVICE_TYPE_REGISTER = 0x0100
+# what a small PLC implements; pymodbus would otherwise answer diagnostics, FIFO, file records
+# and device identification with canned data
+SUPPORTED_FUNCTION_CODES = frozenset({1, 2, 3, 4, 5, 6, 15, 16, 23})
+
+
+class _IllegalFunction(ModbusPDU):
+    """Any function the device does not implement: exception 01, as a real device answers."""
+
+    def decode(self, data: bytes) -> None:
+        pass
+
+    async def datastore_update(self, context, device_id: int) -> ModbusPDU:
+        return ExceptionResponse(self.function_code, ExcCodes.ILLEGAL_FUNCTION)
+
+
+ILLEGAL_FUNCTIONS = [type(f"IllegalFunction{code}", (_IllegalFunction,), {"function_code": code})
+                     for code in range(1, 0x80) if code not in SUPPORTED_FUNCTION_CODES]
 
 
 class RegisterModel(Protocol):
@@ -28,6 +48,7 @@ class RegisterModel(Protocol):
     discrete_input_count: int
     holding_register_count: int
     input_register_count: int
+    device_type: int
 
     def coils(self) -> list[bool]: ...
     def discrete_inputs(self) -> list[bool]: ...
@@ -63,8 +84,10 @@ class ModbusTcpDevice:
             return [SimData(0, count=count, values=0, datatype=DataType.REGISTERS)]
 
         bits = [SimData(0, count=BITS_PER_BLOCK, values=False, datatype=DataType.BITS)]
-        return SimDevice(0, simdata=(bits, list(bits), registers(self.model.holding_register_count),
-                                     registers(self.model.input_register_count)), action=self._action)
+        inputs = registers(self.model.input_register_count) + [
+            SimData(DEVICE_TYPE_REGISTER, values=self.model.device_type, datatype=DataType.REGISTERS)]
+        return SimDevice(0, simdata=(bits, list(bits), registers(self.model.holding_register_count), inputs),
+                         action=self._action)
 
     async def _action(self, function_code: int, start_address: int, address: int, count: int,
                       registers: list[int], set_values: list[int] | list[bool] | None) -> ExcCodes | None:
@@ -97,11 +120,14 @@ class ModbusTcpDevice:
         asyncio.run_coroutine_threadsafe(self._listen(), self._loop).result(timeout=10)
 
     async def _listen(self) -> None:
-        self._server = ModbusTcpServer(self._sim_device(), address=(self.config.host, self.config.port))
+        self._server = ModbusTcpServer(self._sim_device(), address=(self.config.host, self.config.port),
+                                       custom_pdu=ILLEGAL_FUNCTIONS)
         await self._server.serve_forever(background=True)
         self.address = self._server.transport.sockets[0].getsockname()[:2]
 
     def stop(self) -> None:
+        if self._loop.is_closed():
+            return  # stopped already
         if self._server is not None:
             asyncio.run_coroutine_threadsafe(self._server.shutdown(), self._loop).result(timeout=10)
         self._loop.call_soon_threadsafe(self._loop.stop)

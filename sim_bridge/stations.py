@@ -18,6 +18,7 @@ Charging station:
 - input registers: 0 STATE, 1 FAULT_CODE, 2 CURRENT (0.01 A), 3 VOLTAGE (0.01 V),
   4-5 DELIVERED_CHARGE (mAh, u32, high word first)
 - holding registers: 0 CURRENT_LIMIT (0.01 A units, 1-3500)
+Every station: input register 0x0100 DEVICE_TYPE (1 printer, 2 laser cutter, 3 charger).
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from enum import IntEnum
 from floorloop.sim_bridge.device_clock import DeviceClock
 from floorloop.sim_bridge.modbus_tcp_device import ModbusTcpConfig, ModbusTcpDevice, RegisterModel
 
+PRINTER_TYPE, LASER_CUTTER_TYPE, CHARGER_TYPE = 1, 2, 3  # input register 0x0100
 START_JOB_COIL, RESET_FAULT_COIL = 0, 1
 CHARGE_ENABLE_COIL = 0
 
@@ -218,6 +220,7 @@ class JobStation:
 class PrintingMachine(JobStation):
     """Prints one sheet a job; with no paper, a start raises OUT_OF_PAPER until refilled."""
     fault_codes = PrinterFault
+    device_type = PRINTER_TYPE
     input_register_count = 7
 
     def __init__(self, job_duration_s: float = 20.0, paper_sheets: int = 100):
@@ -266,6 +269,7 @@ class PrintingMachine(JobStation):
 class LaserCutter(JobStation):
     """Cuts only with the lid closed; the lid opening mid-cut aborts the job (LID_INTERLOCK)."""
     fault_codes = LaserFault
+    device_type = LASER_CUTTER_TYPE
     discrete_input_count = 6
     input_register_count = 6
 
@@ -310,6 +314,7 @@ class ChargingStation:
     discrete_input_count = 4
     holding_register_count = 1
     input_register_count = 6
+    device_type = CHARGER_TYPE
 
     def __init__(self, spec: ChargerSpec = ChargerSpec(), current_limit_a: float = 10.0):
         self.spec = spec
