@@ -85,6 +85,8 @@ class RtuSlave:
         self._thread.start()
 
     def stop(self) -> None:
+        if self._stop.is_set():
+            return  # stopped already
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
