@@ -150,6 +150,10 @@ class OccupancyGrid:
         return None if best is None else best[1]
 
 
+def _distance_to_box(x_m: float, y_m: float, box: Obstacle) -> float:
+    return math.hypot(max(box.x_min_m - x_m, 0.0, x_m - box.x_max_m), max(box.y_min_m - y_m, 0.0, y_m - box.y_max_m))
+
+
 def plan_path(grid: OccupancyGrid, start: tuple[float, float], goal: tuple[float, float]) -> list[tuple[float, float]] | None:
     """A* over the 8-connected grid, then string-pulled to the few corners a follower drives through.
 
@@ -219,6 +223,7 @@ class _Goal:
     speed_m_s: float
     waypoints: list[tuple[float, float]] = field(default_factory=list)
     dock: NamedPosition | None = None  # the straight last leg onto a charger, not planned
+    passed: tuple[float, float] = (0.0, 0.0)  # where the current leg of the plan starts
 
 
 class MirBase:
@@ -288,9 +293,6 @@ class MirBase:
 
     def _rebuild_grid(self) -> None:
         self.grid = OccupancyGrid(self.map, list(self.map.obstacles) + self.extra_obstacles, self.limits.inflation_m)
-        # What the scanners watch for while driving: only things that were not on the map, at the
-        # base's half width, so skirting the map's own inflation is not mistaken for a blockage.
-        self._scan_grid = OccupancyGrid(self.map, self.extra_obstacles, self.limits.width_m / 2, walls=False)
 
     # --- navigation ---------------------------------------------------------------------------
     def navigate_to(self, x_m: float, y_m: float, heading_rad: float | None, tolerance_m: float = 0.05) -> bool:
@@ -304,7 +306,7 @@ class MirBase:
             self._goal = None
             self.nav_state = NavState.NO_PATH
             return False
-        self._goal = _Goal(x_m, y_m, heading_rad, tolerance_m, self.limits.cruise_speed_m_s, waypoints)
+        self._goal = _Goal(x_m, y_m, heading_rad, tolerance_m, self.limits.cruise_speed_m_s, waypoints, passed=(here.x_m, here.y_m))
         self.nav_state = NavState.MOVING
         return True
 
@@ -330,18 +332,24 @@ class MirBase:
         return None if self._docked_at is None else self._docked_at.name
 
     def _path_ahead_blocked(self, lookahead_m: float = 1.5) -> bool:
+        """Whether an obstacle that was not there when the path was planned lies on its next metres.
+
+        The plan keeps inflation_m from everything it knew (less a grid cell of rounding); an
+        obstacle closer to the planned line than that was not known, so the base is blocked."""
         if self._goal is None or self._goal.dock is not None or not self.extra_obstacles:
             return False
-        here = self.estimate()
-        points = [(here.x_m, here.y_m)] + self._goal.waypoints
-        remaining = lookahead_m
+        points = [self._goal.passed] + self._goal.waypoints
+        clearance = self.limits.inflation_m - self.map.resolution_m
+        travelled = 0.0
         for a, b in zip(points, points[1:]):
             length = math.hypot(b[0] - a[0], b[1] - a[1])
-            end = b if length <= remaining else (a[0] + (b[0] - a[0]) * remaining / length, a[1] + (b[1] - a[1]) * remaining / length)
-            if not self._scan_grid.segment_free(a, end):
-                return True
-            remaining -= length
-            if remaining <= 0.0:
+            for i in range(int(length / 0.02) + 1):
+                t = min(1.0, i * 0.02 / length) if length else 1.0
+                x, y = a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t
+                if any(_distance_to_box(x, y, box) < clearance for box in self.extra_obstacles):
+                    return True
+            travelled += length
+            if travelled >= lookahead_m:
                 break
         return False
 
@@ -350,7 +358,7 @@ class MirBase:
         goal, lim = self._goal, self.limits
         here = self.estimate()
         while len(goal.waypoints) > 1 and math.hypot(goal.waypoints[0][0] - here.x_m, goal.waypoints[0][1] - here.y_m) < 0.15:
-            goal.waypoints.pop(0)
+            goal.passed = goal.waypoints.pop(0)
         tx, ty = goal.waypoints[0]
         distance = math.hypot(tx - here.x_m, ty - here.y_m)
         if len(goal.waypoints) == 1 and distance < goal.tolerance_m:
