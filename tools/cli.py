@@ -12,6 +12,8 @@ COMMANDS = {
     "provision": ("floorloop.tools.provision", "configure a robot over its serial console and check it"),
     "sim": ("floorloop.sim_bridge.cli", "start the emulated cell and print its endpoints"),
     "flash": ("floorloop.tools.flash", "build the robot firmware and upload it over USB serial"),
+    "experiments": ("floorloop.tools.experiments", "the reference experiments on the emulated cell, against ground truth"),
+    "plot": ("floorloop.tools.plot", "draw a recorded run: trajectories, error charts (PNG)"),
     "fuzz": ("floorloop.tools.live_fuzz", "fuzz a live robot over UDP, with a liveness probe after each batch"),
 }
 

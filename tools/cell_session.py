@@ -1,0 +1,132 @@
+"""The host's connection to a cell, real or emulated, as `floorloop run`, the experiments and the demo
+make it: robot drivers (addresses from the cell file or the emulator's endpoints, keys from the
+secrets file or the emulator's test keys), camera frames over zenoh, camera calibrations, the fleet
+controller. For an emulated cell, `emulated_cell()` starts `floorloop sim` in its own process and
+the host reaches it only through its endpoints (and, for ground truth and faults, its zenoh
+control keys, which a real cell does not have)."""
+from __future__ import annotations
+
+import contextlib
+import json
+import socket
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from floorloop.host.camera_source import ZenohCameraSource
+from floorloop.host.cell_description import CellDescription, nominal_intrinsics
+from floorloop.host.extrinsics import calibrate_from_floor_targets
+from floorloop.host.fleet import FleetController, FleetSettings
+from floorloop.host.robot_driver import RobotDriver
+from floorloop.host.secrets import load_secrets
+from floorloop.protocol.transport import UdpTransport
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_CELL = REPO / "cells" / "default.toml"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def zenoh_client(endpoint: str) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return zenoh.open(config)
+
+
+@dataclass
+class EmulatedCell:
+    """What the host may know of an emulated cell beyond its devices: its endpoints, ground truth and
+    fault control (zenoh queries to the emulator's control keys)."""
+    session: zenoh.Session
+    endpoint: str
+    endpoints: dict
+    prefix: str  # floorloop/<cell>/sim
+
+    def control(self, verb: str, payload: dict | None = None) -> dict:
+        options = {"payload": json.dumps(payload)} if payload is not None else {}
+        for reply in self.session.get(f"{self.prefix}/control/{verb}", timeout=5.0, **options):
+            answer = json.loads(reply.ok.payload.to_bytes())
+            if not answer.get("ok"):
+                raise RuntimeError(f"sim {verb}: {answer.get('error')}")
+            return answer
+        raise RuntimeError(f"no answer from {self.prefix}/control/{verb}")
+
+    def truth(self) -> dict:
+        return self.control("truth")
+
+    def inject(self, fault: dict) -> None:
+        self.control("fault", fault)
+
+
+@contextlib.contextmanager
+def emulated_cell(cell_file: Path = DEFAULT_CELL, faults: Path | None = None) -> Iterator[tuple[EmulatedCell, Path]]:
+    """`floorloop sim` on free loopback ports in its own process; yields it and the cell file it runs."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with tempfile.TemporaryDirectory() as scratch:
+        cell_copy = Path(scratch) / Path(cell_file).name
+        text = Path(cell_file).read_text()
+        cell_copy.write_text(text.replace('zenoh_listen = ["tcp/127.0.0.1:7447"]', f'zenoh_listen = ["{endpoint}"]'))
+        command = [sys.executable, "-m", "floorloop.tools.cli", "sim", str(cell_copy), "--json", "--ports", "any",
+                   "--clock", "realtime"] + (["--faults", str(faults)] if faults else [])
+        sim = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+        session = None
+        try:
+            line = sim.stdout.readline()
+            if not line:
+                raise RuntimeError(f"floorloop sim exited with {sim.wait()}")
+            endpoints = json.loads(line)
+            session = zenoh_client(endpoint)
+            yield EmulatedCell(session, endpoint, endpoints, endpoints["control_key"].rsplit("/control", 1)[0]), cell_copy
+        finally:
+            if session is not None:
+                session.close()
+            sim.terminate()
+            sim.wait(timeout=20)
+
+
+def robot_drivers(cell: CellDescription, endpoints: dict | None = None, secrets_path: str | None = None,
+                  robot_ids: list[int] | None = None) -> dict[int, RobotDriver]:
+    """Drivers of the cell's robots: at the emulator's endpoints with its test keys, or at the cell
+    file's addresses with keys from the secrets file (or the environment)."""
+    robot_ids = sorted(cell.robots) if robot_ids is None else robot_ids
+    secrets = None if endpoints else load_secrets(secrets_path)
+    drivers = {}
+    for robot_id in robot_ids:
+        if endpoints:
+            host, _, port = endpoints["robots"][str(robot_id)].rpartition(":")
+            address, key = (host, int(port)), bytes.fromhex(endpoints["robot_keys"][str(robot_id)])
+        else:
+            address, key = cell.robots[robot_id], secrets.robot_key(robot_id)
+        drivers[robot_id] = RobotDriver(robot_id, key, UdpTransport(remote=address))
+    return drivers
+
+
+@contextlib.contextmanager
+def fleet_session(cell: CellDescription, session: zenoh.Session, drivers: dict[int, RobotDriver],
+                  settings: FleetSettings = FleetSettings(), recorder=None) -> Iterator[FleetController]:
+    """Cameras calibrated from the floor targets, robots connected and seen: a running fleet controller."""
+    source = ZenohCameraSource(session, f"floorloop/{cell.name}/camera/*/frame")
+    fleet = None
+    try:
+        intrinsics = {camera["name"]: nominal_intrinsics(camera) for camera in cell.cameras}
+        calibrations = calibrate_from_floor_targets(cell, source, intrinsics)
+        fleet = FleetController(cell, source, drivers, calibrations, settings, recorder)
+        fleet.start()
+        fleet.wait_for_fixes()
+        yield fleet
+    finally:
+        if fleet is not None:
+            fleet.close()
+        source.close()
+        for driver in drivers.values():
+            driver.transport.close()
