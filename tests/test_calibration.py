@@ -1,0 +1,262 @@
+"""Calibration against the emulated cell's ground truth: intrinsics from chessboard views held in
+front of each camera (rendered through the camera's own model), each camera's pose from the floor
+targets and from a chessboard on the floor with those intrinsics, the two cameras' overlap and their
+agreement on markers both see, `floorloop calibrate` end to end, and bad input."""
+import json
+import threading
+
+import cv2
+import numpy as np
+import pytest
+import zenoh
+
+from floorloop.host.calibration import (CalibrationError, CameraCalibration, CameraIntrinsics, calibrate_intrinsics,
+                                        solve_pose_from_floor_chessboard, solve_pose_from_floor_markers)
+from floorloop.host.camera_overlap import marker_agreement, pairwise_overlaps
+from floorloop.host.localization import detect_markers, make_detector
+from floorloop.protocol.camera_frames import CameraFrame, encode_frame
+from floorloop.sim_bridge.camera import CameraModel, CameraRenderer, RobotView
+from floorloop.sim_bridge.cell import load_cell
+from floorloop.sim_bridge.chessboard_views import ChessboardViewRenderer, calibration_poses
+from floorloop.tools import calibrate
+
+CELL = load_cell()
+CAMERAS = {c.name: c for c in CELL.cameras}
+KNOWN_TARGETS = {t.id: (t.x_m, t.y_m) for t in CELL.targets}
+PLATE_HEIGHT_M = CELL.robots[0].height_m
+CELL_FILE = calibrate.DEFAULT_CELL
+ARENA = (0.0, CELL.arena.length_m, 0.0, CELL.arena.width_m)
+VIEWS = 12
+# Robots parked where both cameras see them (the floor targets at x = 3 m are seen by both too).
+ROBOTS_IN_OVERLAP = [RobotView(0, 2.5, 1.0, 0.3), RobotView(1, 3.5, 2.1, 2.0), RobotView(2, 3.0, 0.3, -1.0)]
+
+
+@pytest.fixture(scope="module")
+def views():
+    """Per camera: VIEWS rendered views of the board held at poses spread over the image."""
+    rendered = {}
+    for name, spec in CAMERAS.items():
+        renderer = ChessboardViewRenderer(CELL, spec, seed=CELL.sim.seed)
+        poses = calibration_poses(renderer, VIEWS, seed=3)
+        assert len(poses) == VIEWS
+        rendered[name] = {f"{name}_{i:02d}.png": renderer.render(pose, i / spec.rate_hz) for i, pose in enumerate(poses)}
+    return rendered
+
+
+@pytest.fixture(scope="module")
+def intrinsics(views):
+    return {name: calibrate_intrinsics(name, camera_views) for name, camera_views in views.items()}
+
+
+@pytest.fixture(scope="module")
+def floor_frames():
+    """Each camera's frame of the floor with the robots in the overlap, at the same instant."""
+    return {name: CameraRenderer(CELL, spec, seed=CELL.sim.seed).render(ROBOTS_IN_OVERLAP, 0.0)
+            for name, spec in CAMERAS.items()}
+
+
+@pytest.fixture(scope="module")
+def calibrations(intrinsics, floor_frames):
+    """Each camera's pose from the floor targets in its frame, with its recovered intrinsics."""
+    solved = {}
+    for name, frame in floor_frames.items():
+        lens = intrinsics[name].intrinsics
+        solved[name] = solve_pose_from_floor_markers(name, lens.width_px, lens.height_px, lens.camera_matrix,
+                                                     lens.distortion, detect_markers(make_detector(), frame),
+                                                     KNOWN_TARGETS, CELL.markers.floor_marker_size_m)
+    return solved
+
+
+def true_calibration(name: str, distortion: bool = True) -> CameraCalibration:
+    model = CameraModel(CAMERAS[name])
+    return CameraCalibration(name, model.width_px, model.height_px, model.K,
+                             model.distortion if distortion else np.zeros(5), model.rvec, model.t)
+
+
+@pytest.mark.parametrize("name", sorted(CAMERAS))
+def test_intrinsics_recovered_from_chessboard_views(intrinsics, name):
+    result, spec = intrinsics[name], CAMERAS[name]
+    lens, sigma = result.intrinsics, result.standard_deviations
+    k, d = lens.camera_matrix, lens.distortion
+    cx, cy = (spec.width_px - 1) / 2, (spec.height_px - 1) / 2
+    print(f"\n{name}: {len(lens.per_view_errors_px)} of {VIEWS} views; fx {k[0, 0]:.2f} ± {sigma['fx']:.2f} "
+          f"(cell {spec.fx_px}), fy {k[1, 1]:.2f} ± {sigma['fy']:.2f} (cell {spec.fy_px}), cx {k[0, 2]:.2f} "
+          f"± {sigma['cx']:.2f} (cell {cx}), cy {k[1, 2]:.2f} ± {sigma['cy']:.2f} (cell {cy}) px; k1 {d[0]:.4f} "
+          f"(cell {spec.distortion[0]}), k2 {d[1]:.4f} (cell {spec.distortion[1]}); reprojection RMS "
+          f"{lens.reprojection_error_px:.3f} px, worst view {max(lens.per_view_errors_px.values()):.3f} px")
+    assert not result.rejected
+    # Within 2 px (0.3 %) on the focal lengths and the principal point; noise 2 grey levels, 12 views.
+    assert abs(k[0, 0] - spec.fx_px) < 2.0 and abs(k[1, 1] - spec.fy_px) < 2.0
+    assert abs(k[0, 2] - cx) < 2.0 and abs(k[1, 2] - cy) < 2.0
+    assert abs(d[0] - spec.distortion[0]) < 0.003 and abs(d[1] - spec.distortion[1]) < 0.003
+    assert abs(d[2]) < 0.001 and abs(d[3]) < 0.001
+    assert lens.reprojection_error_px < 0.15 and max(lens.per_view_errors_px.values()) < 0.3
+
+
+@pytest.mark.parametrize("name", sorted(CAMERAS))
+def test_pose_from_floor_markers_with_the_recovered_intrinsics(calibrations, name):
+    calibration = calibrations[name]
+    error_mm = 1000 * np.linalg.norm(calibration.position_m - CameraModel(CAMERAS[name]).position_m)
+    print(f"\n{name}: pose from the floor targets with the recovered intrinsics: camera position off by "
+          f"{error_mm:.2f} mm, reprojection RMS {calibration.reprojection_error_px:.3f} px")
+    assert error_mm < 5.0 and calibration.reprojection_error_px < 0.3
+
+
+def test_pose_from_a_chessboard_on_the_floor(intrinsics):
+    """A 0.28 m board seen from 3 m (squares of 8 px) pins the pose down to centimetres: fine for a first
+    pose, floor targets spread over the view do better (above)."""
+    spec, board = CAMERAS["cam0"], (2.0, 2.6, 0.3)
+    image = CameraRenderer(CELL, spec, seed=CELL.sim.seed, chessboard=board).render([], 0.0)
+    lens = intrinsics["cam0"].intrinsics
+    calibration = solve_pose_from_floor_chessboard(lens, image, board, image_right_heading_rad=spec.yaw_rad)
+    error_mm = 1000 * np.linalg.norm(calibration.position_m - CameraModel(spec).position_m)
+    print(f"\ncam0: pose from the floor chessboard at {board}: camera position off by {error_mm:.1f} mm, "
+          f"reprojection RMS {calibration.reprojection_error_px:.3f} px")
+    assert error_mm < 40.0 and calibration.reprojection_error_px < 0.3
+    # The 8 x 6 board looks the same turned round: without the camera's rough yaw there are two poses.
+    with pytest.raises(CalibrationError, match="fits 2 camera poses"):
+        solve_pose_from_floor_chessboard(lens, image, board)
+    with pytest.raises(CalibrationError, match="no 8x6 chessboard"):
+        solve_pose_from_floor_chessboard(lens, CameraRenderer(CELL, CAMERAS["cam1"], seed=1).render([], 0.0), board)
+
+
+def test_overlap_of_the_default_cameras(calibrations):
+    names = sorted(CAMERAS)
+    # The cell file's comment: "x from 1.8 m to 4.2 m seen by both", the pinhole figure (no distortion).
+    pinhole = pairwise_overlaps([true_calibration(n, distortion=False) for n in names], 0.0, ARENA)[0]
+    x_min, x_max, _, _ = pinhole.shared_bounds_m
+    print(f"\npinhole cameras: x {x_min:.3f} to {x_max:.3f} m seen by both")
+    assert abs(x_min - 1.8) < 0.05 and abs(x_max - 4.2) < 0.05
+    for height_m in (0.0, PLATE_HEIGHT_M):
+        truth = pairwise_overlaps([true_calibration(n) for n in names], height_m, ARENA)[0]
+        measured = pairwise_overlaps([calibrations[n] for n in names], height_m, ARENA)[0]
+        share = measured.shared_percent
+        print(f"at z {height_m} m within the arena: shared {measured.shared_m2:.3f} m^2 (ground truth "
+              f"{truth.shared_m2:.3f}), {share[0]:.1f}% of cam0's {measured.footprint_m2[0]:.2f} m^2 and {share[1]:.1f}% "
+              f"of cam1's; x {measured.shared_bounds_m[0]:.3f} to {measured.shared_bounds_m[1]:.3f} m")
+        assert measured.shared_m2 == pytest.approx(truth.shared_m2, rel=0.01)
+        assert measured.shared_bounds_m == pytest.approx(truth.shared_bounds_m, abs=0.011)
+    # The lens's barrel distortion widens the view: the shared band is wider than the pinhole's.
+    floor = pairwise_overlaps([calibrations[n] for n in names], 0.0, ARENA)[0]
+    assert floor.shared_bounds_m[0] < x_min - 0.2 and floor.shared_bounds_m[1] > x_max + 0.2
+    plate = pairwise_overlaps([calibrations[n] for n in names], PLATE_HEIGHT_M, ARENA)[0]
+    assert plate.shared_m2 < floor.shared_m2  # rays converge towards the cameras
+
+
+def test_cameras_agree_on_markers_both_see(calibrations, floor_frames):
+    detections = {name: detect_markers(make_detector(), frame) for name, frame in floor_frames.items()}
+    agreements = marker_agreement(calibrations, detections,
+                                  lambda i: PLATE_HEIGHT_M if i in CELL.markers.robot_ids else 0.0)
+    spread_mm = {a.marker_id: a.disagreement_m * 1000 for a in agreements}
+    print("\ncam0 vs cam1 on markers both see: " + ", ".join(f"{i}: {d:.2f} mm" for i, d in spread_mm.items())
+          + f"; mean {np.mean(list(spread_mm.values())):.2f} mm, max {max(spread_mm.values()):.2f} mm")
+    assert set(spread_mm) == {0, 1, 2, 12, 15, 17}
+    assert max(spread_mm.values()) < 2.0
+
+
+def publish_frames(endpoint: str, frame: CameraFrame, stop: threading.Event) -> None:
+    """A camera's publisher on zenoh (as the emulator or a real camera's would be), listening on endpoint."""
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    with zenoh.open(config) as session:
+        publisher = session.declare_publisher(f"floorloop/default/camera/{frame.camera}/frame")
+        payload = encode_frame(frame)
+        while not stop.wait(0.1):
+            publisher.put(payload)
+
+
+def test_cli_end_to_end(views, floor_frames, tmp_path, capsys, free_tcp_port):
+    image_dir = tmp_path / "cam0_views"
+    image_dir.mkdir()
+    for file_name, image in list(views["cam0"].items())[:8]:
+        cv2.imwrite(str(image_dir / file_name), image)
+    for name, frame in floor_frames.items():
+        cv2.imwrite(str(tmp_path / f"{name}_floor.png"), frame)
+    assert calibrate.main(["intrinsics", str(image_dir), "--out", str(tmp_path / "cam0_intrinsics.json")]) == 0
+    out = capsys.readouterr().out
+    print(out)
+    assert "found in 8 of 8 images" in out and "reprojection error RMS" in out
+    lens = CameraIntrinsics.load(tmp_path / "cam0_intrinsics.json")
+    assert abs(lens.camera_matrix[0, 0] - 700.0) < 3.0 and len(lens.per_view_errors_px) == 8
+    # cam1 shares cam0's lens model here; its pose comes from its own frame, taken over zenoh.
+    for name in CAMERAS:
+        frame_args = ["--image", str(tmp_path / f"{name}_floor.png")]
+        if name == "cam1":
+            stop = threading.Event()
+            endpoint = f"tcp/127.0.0.1:{free_tcp_port}"
+            publisher = threading.Thread(target=publish_frames, args=(
+                endpoint, CameraFrame("cam1", 1, 0.0, floor_frames["cam1"]), stop))
+            publisher.start()
+            frame_args = ["--zenoh", endpoint, "--timeout", "30"]
+        try:
+            assert calibrate.main(["pose", str(CELL_FILE), "--camera", name, "--intrinsics",
+                                   str(tmp_path / "cam0_intrinsics.json"), *frame_args,
+                                   "--out", str(tmp_path / f"{name}.json")]) == 0
+        finally:
+            if name == "cam1":
+                stop.set()
+                publisher.join()
+        calibration = CameraCalibration.load(tmp_path / f"{name}.json")
+        assert np.linalg.norm(calibration.position_m - CameraModel(CAMERAS[name]).position_m) < 0.005
+    assert calibrate.main(["overlap", str(tmp_path / "cam0.json"), str(tmp_path / "cam1.json"), "--images",
+                           str(tmp_path / "cam0_floor.png"), str(tmp_path / "cam1_floor.png")]) == 0
+    out = capsys.readouterr().out
+    print(out)
+    assert "reprojection error RMS" in out
+    assert "cam0 & cam1 at the floor" in out and "cam0 & cam1 at the robot plate" in out
+    assert "consistency over 6 markers" in out
+
+
+def test_bad_input_gives_clear_errors(views, floor_frames, tmp_path, capsys):
+    image_dir = tmp_path / "views"
+    image_dir.mkdir()
+    for file_name, image in list(views["cam0"].items())[:6]:
+        cv2.imwrite(str(image_dir / file_name), image)
+    (image_dir / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nthis is not the rest of a PNG")
+    assert calibrate.main(["intrinsics", str(image_dir), "--out", str(tmp_path / "x.json")]) == 1
+    assert "broken.png: not a readable image" in capsys.readouterr().err
+    # Images with no board in them: rejected, and too few views left.
+    no_board = {f"floor_{i}.png": frame for i, frame in enumerate(floor_frames.values())}
+    with pytest.raises(CalibrationError, match="0 usable views of 2"):
+        calibrate_intrinsics("cam0", no_board)
+    mixed = {**dict(list(views["cam0"].items())[:6]), "small.png": cv2.resize(floor_frames["cam0"], (640, 360))}
+    with pytest.raises(CalibrationError, match="not all the same size.*small.png 640x360"):
+        calibrate_intrinsics("cam0", mixed)
+    with pytest.raises(CalibrationError, match="at least 6"):
+        calibrate_intrinsics("cam0", dict(list(views["cam0"].items())[:4]))
+    # Corrupt or wrong JSON files.
+    (tmp_path / "corrupt.json").write_text('{"name": "cam0", "camera_matrix": [[700, 0')
+    (tmp_path / "list.json").write_text("[1, 2, 3]")
+    (tmp_path / "short.json").write_text(json.dumps({"name": "cam0", "width_px": 1280, "height_px": 720,
+                                                     "camera_matrix": [1, 2], "distortion": [0, 0, 0, 0, 0]}))
+    for path in ("corrupt.json", "list.json", "short.json", "missing.json"):
+        with pytest.raises(CalibrationError, match="not a camera intrinsics file"):
+            CameraIntrinsics.load(tmp_path / path)
+        with pytest.raises(CalibrationError, match="not a camera calibration"):
+            CameraCalibration.load(tmp_path / path)
+    cv2.imwrite(str(tmp_path / "floor.png"), floor_frames["cam0"])
+    pose = ["pose", str(CELL_FILE), "--camera", "cam0", "--image", str(tmp_path / "floor.png"), "--out",
+            str(tmp_path / "cam0.json")]
+    assert calibrate.main([*pose, "--intrinsics", str(tmp_path / "corrupt.json")]) == 1
+    assert "not a camera intrinsics file" in capsys.readouterr().err
+    true_calibration("cam0").save(tmp_path / "lens.json")  # a full calibration file serves as intrinsics
+    assert calibrate.main(["pose", str(CELL_FILE), "--camera", "cam9", "--intrinsics", str(tmp_path / "lens.json"),
+                           "--image", str(tmp_path / "floor.png"), "--out", str(tmp_path / "cam9.json")]) == 1
+    assert "no camera named 'cam9'" in capsys.readouterr().err
+    assert calibrate.main([*pose, "--intrinsics", str(tmp_path / "lens.json"), "--target", "chessboard"]) == 1
+    assert "no [calibration_target]" in capsys.readouterr().err
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((720, 1280), 128, np.uint8))
+    assert calibrate.main(["pose", str(CELL_FILE), "--camera", "cam0", "--intrinsics", str(tmp_path / "lens.json"),
+                           "--image", str(tmp_path / "blank.png"), "--out", str(tmp_path / "cam0.json")]) == 1
+    assert "0 known floor markers in view" in capsys.readouterr().err
+    assert not (tmp_path / "cam0.json").exists()  # nothing written on failure
+    (tmp_path / "bad.toml").write_text("[arena\nlength_m = ")
+    assert calibrate.main(["overlap", str(tmp_path / "lens.json"), str(tmp_path / "lens.json"), "--cell",
+                           str(tmp_path / "bad.toml")]) == 1
+    assert "not a usable cell file" in capsys.readouterr().err
+    assert calibrate.main(["overlap", str(tmp_path / "lens.json")]) == 1
+    assert "at least two" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as usage:
+        calibrate.main(["intrinsics", str(image_dir), "--out", "x.json", "--squares", "eight"])
+    assert usage.value.code == 2

@@ -1,0 +1,246 @@
+"""`floorloop calibrate`: measure a cell's cameras and write the files the controller loads.
+
+    floorloop calibrate intrinsics IMAGE_DIR --out FILE [--squares 8x6] [--square-m 0.035] [--name NAME]
+        camera matrix and distortion from chessboard views (every image in IMAGE_DIR); writes an
+        intrinsics file (host/calibration.py: CameraIntrinsics)
+    floorloop calibrate pose CELL --camera NAME --intrinsics FILE (--image FILE | --zenoh ENDPOINT) --out FILE
+                             [--target markers|chessboard]
+        the camera's pose in the world from one frame: the floor targets of the cell file at their
+        known positions, or the cell's [calibration_target] chessboard; writes a calibration file
+        (CameraCalibration)
+    floorloop calibrate overlap CAL_FILE CAL_FILE ... [--cell CELL] [--images IMAGE ...]
+        the floor region each pair of cameras shares (m^2, % of each footprint) at the floor and at
+        the robots' plate height, within the arena; with one simultaneous image per calibration,
+        how far apart the cameras place each marker they both see
+
+Each prints what it measured. Exit status: 0 done, 1 a calibration failed (the reason on stderr), 2 usage.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+
+from floorloop.host.calibration import (DEFAULT_SQUARE_M, DEFAULT_SQUARES, CalibrationError, CameraCalibration,
+                                        CameraIntrinsics, calibrate_intrinsics, load_views,
+                                        solve_pose_from_floor_chessboard, solve_pose_from_floor_markers)
+from floorloop.host.camera_overlap import marker_agreement, pairwise_overlaps
+from floorloop.host.camera_source import IMAGE_SUFFIXES, ZenohCameraSource
+from floorloop.host.localization import detect_markers, make_detector
+
+DEFAULT_CELL = Path(__file__).resolve().parents[1] / "cells" / "default.toml"
+ZENOH_WAIT_S = 15.0
+
+
+@dataclass(frozen=True)
+class CellGeometry:
+    """What calibration needs of a cell file."""
+    arena: tuple[float, float, float, float]  # x_min, x_max, y_min, y_max
+    targets: dict[int, tuple[float, float]]
+    floor_marker_size_m: float
+    dictionary: str
+    robot_ids: set[int]
+    plate_height_m: float
+    camera_yaw_rad: dict[str, float]
+    chessboard: tuple[float, float, float] | None  # x_m, y_m, yaw_rad of a board lying on the floor
+
+    @classmethod
+    def load(cls, path: str | Path) -> CellGeometry:
+        try:
+            with open(path, "rb") as f:
+                raw = tomllib.load(f)
+            board = raw.get("calibration_target")
+            return cls((0.0, float(raw["arena"]["length_m"]), 0.0, float(raw["arena"]["width_m"])),
+                       {int(t["id"]): (float(t["x_m"]), float(t["y_m"])) for t in raw.get("target", [])},
+                       float(raw["markers"]["floor_marker_size_m"]), raw["markers"].get("dictionary", "DICT_5X5_100"),
+                       set(raw["markers"]["robot_ids"]), float(raw["robot_defaults"]["height_m"]),
+                       {c["name"]: float(c.get("yaw_rad", 0.0)) for c in raw.get("camera", [])},
+                       None if board is None else (float(board["x_m"]), float(board["y_m"]),
+                                                   float(board.get("yaw_rad", 0.0))))
+        except (OSError, KeyError, TypeError, ValueError, tomllib.TOMLDecodeError) as error:
+            raise CalibrationError(f"{path}: not a usable cell file ({type(error).__name__}: {error})") from error
+
+
+def squares(text: str) -> tuple[int, int]:
+    try:
+        along, across = (int(n) for n in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: squares are given as ALONGxACROSS, e.g. 8x6") from None
+    if along < 3 or across < 3:
+        raise argparse.ArgumentTypeError(f"{text!r}: a board needs at least 3 squares each way")
+    return along, across
+
+
+def positive(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
+    return value
+
+
+def intrinsics_command(args) -> int:
+    folder = Path(args.image_dir)
+    if not folder.is_dir():
+        raise CalibrationError(f"{folder}: not a folder of images")
+    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    result = calibrate_intrinsics(args.name or folder.name, load_views(paths), args.squares, args.square_m,
+                                  fix_k3=not args.fit_k3)
+    intrinsics, sigma = result.intrinsics, result.standard_deviations
+    k, d = intrinsics.camera_matrix, intrinsics.distortion
+    print(f"{intrinsics.name}: board of {args.squares[0]}x{args.squares[1]} squares of {args.square_m * 1000:g} mm "
+          f"found in {len(intrinsics.per_view_errors_px)} of {len(paths)} images")
+    for view, reason in sorted(result.rejected.items()):
+        print(f"  rejected {view}: {reason}")
+    print(f"  fx {k[0, 0]:.2f} ± {sigma['fx']:.2f} px, fy {k[1, 1]:.2f} ± {sigma['fy']:.2f} px, "
+          f"cx {k[0, 2]:.2f} ± {sigma['cx']:.2f} px, cy {k[1, 2]:.2f} ± {sigma['cy']:.2f} px")
+    print(f"  distortion k1 {d[0]:.4f} k2 {d[1]:.4f} p1 {d[2]:.5f} p2 {d[3]:.5f} k3 {d[4]:.4f}"
+          + ("" if args.fit_k3 else " (k3 held at 0)"))
+    worst = max(intrinsics.per_view_errors_px.items(), key=lambda item: item[1])
+    print(f"  reprojection error RMS {intrinsics.reprojection_error_px:.3f} px (worst view {worst[0]}: "
+          f"{worst[1]:.3f} px)")
+    intrinsics.save(args.out)
+    print(f"  written to {args.out}")
+    return 0
+
+
+def frame_from_zenoh(endpoint: str, camera: str, timeout_s: float):
+    import zenoh  # only this path needs it
+
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    session = zenoh.open(config)
+    try:
+        source = ZenohCameraSource(session, f"floorloop/*/camera/{camera}/frame")
+        try:
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                frame = source.latest().get(camera)
+                if frame is not None:
+                    return frame.image
+                time.sleep(0.05)
+        finally:
+            source.close()
+    finally:
+        session.close()
+    raise CalibrationError(f"no frame from camera {camera} on {endpoint} within {timeout_s:g} s")
+
+
+def pose_command(args) -> int:
+    cell = CellGeometry.load(args.cell)
+    if args.camera not in cell.camera_yaw_rad:
+        raise CalibrationError(f"{args.cell}: no camera named {args.camera!r} (cameras: "
+                               f"{', '.join(sorted(cell.camera_yaw_rad)) or 'none'})")
+    intrinsics = CameraIntrinsics.load(args.intrinsics)
+    if args.image is not None:
+        image = cv2.imread(args.image, cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise CalibrationError(f"{args.image}: not a readable image")
+    else:
+        image = frame_from_zenoh(args.zenoh, args.camera, args.timeout)
+    if image.shape != (intrinsics.height_px, intrinsics.width_px):
+        raise CalibrationError(f"the image is {image.shape[1]}x{image.shape[0]} px, the intrinsics are for "
+                               f"{intrinsics.width_px}x{intrinsics.height_px}")
+    if args.target == "markers":
+        detected = detect_markers(make_detector(cell.dictionary), image)
+        used = sorted(set(detected) & set(cell.targets))
+        calibration = solve_pose_from_floor_markers(args.camera, intrinsics.width_px, intrinsics.height_px,
+                                                    intrinsics.camera_matrix, intrinsics.distortion, detected,
+                                                    cell.targets, cell.floor_marker_size_m)
+        what = f"floor targets {used}"
+    else:
+        if cell.chessboard is None:
+            raise CalibrationError(f"{args.cell}: no [calibration_target] chessboard")
+        calibration = solve_pose_from_floor_chessboard(replace(intrinsics, name=args.camera), image, cell.chessboard,
+                                                       image_right_heading_rad=cell.camera_yaw_rad[args.camera])
+        what = f"the chessboard at {cell.chessboard}"
+    x, y, z = calibration.position_m
+    print(f"{args.camera}: pose from {what}: camera at x {x:.4f} y {y:.4f} z {z:.4f} m, "
+          f"reprojection error RMS {calibration.reprojection_error_px:.3f} px")
+    calibration.save(args.out)
+    print(f"  written to {args.out}")
+    return 0
+
+
+def overlap_command(args) -> int:
+    calibrations = [CameraCalibration.load(path) for path in args.calibrations]
+    cell = CellGeometry.load(args.cell)
+    for height_m, label in ((0.0, "floor"), (cell.plate_height_m, "robot plate")):
+        for pair in pairwise_overlaps(calibrations, height_m, cell.arena):
+            (a, b), (area_a, area_b), (share_a, share_b) = pair.cameras, pair.footprint_m2, pair.shared_percent
+            bounds = ("none" if pair.shared_bounds_m is None else
+                      "x {:.2f}-{:.2f} m, y {:.2f}-{:.2f} m".format(*pair.shared_bounds_m))
+            print(f"{a} & {b} at the {label} (z {height_m:g} m, within the arena): shared {pair.shared_m2:.2f} m^2 "
+                  f"= {share_a:.1f}% of {a}'s {area_a:.2f} m^2, {share_b:.1f}% of {b}'s {area_b:.2f} m^2; {bounds}")
+    if args.images:
+        if len(args.images) != len(calibrations):
+            raise CalibrationError(f"{len(args.images)} images for {len(calibrations)} calibrations: give one each")
+        detector = make_detector(cell.dictionary)
+        detections = {}
+        for calibration, path in zip(calibrations, args.images):
+            image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise CalibrationError(f"{path}: not a readable image")
+            detections[calibration.name] = detect_markers(detector, image)
+        agreements = marker_agreement({c.name: c for c in calibrations}, detections,
+                                      lambda i: cell.plate_height_m if i in cell.robot_ids else 0.0)
+        if not agreements:
+            print("no marker seen by two cameras in these images")
+            return 0
+        for agreement in agreements:
+            print(f"  marker {agreement.marker_id}: cameras {sorted(agreement.positions_m)} "
+                  f"{agreement.disagreement_m * 1000:.2f} mm apart")
+        spread_mm = [a.disagreement_m * 1000 for a in agreements]
+        print(f"consistency over {len(agreements)} markers seen by two or more cameras: mean "
+              f"{sum(spread_mm) / len(spread_mm):.2f} mm, max {max(spread_mm):.2f} mm")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    root = argparse.ArgumentParser(prog="floorloop calibrate", description=__doc__.split("\n\n")[0])
+    commands = root.add_subparsers(dest="command", required=True)
+    intrinsics = commands.add_parser("intrinsics", help="camera matrix and distortion from chessboard views")
+    intrinsics.add_argument("image_dir")
+    intrinsics.add_argument("--out", required=True)
+    intrinsics.add_argument("--squares", type=squares, default=DEFAULT_SQUARES, help="ALONGxACROSS (default 8x6)")
+    intrinsics.add_argument("--square-m", type=positive, default=DEFAULT_SQUARE_M, help="square edge, m")
+    intrinsics.add_argument("--name", help="camera name (default: the folder's name)")
+    intrinsics.add_argument("--fit-k3", action="store_true", help="fit k3 too (wide-angle lenses)")
+    intrinsics.set_defaults(run=intrinsics_command)
+    pose = commands.add_parser("pose", help="a camera's pose in the world from floor targets or a floor chessboard")
+    pose.add_argument("cell")
+    pose.add_argument("--camera", required=True)
+    pose.add_argument("--intrinsics", required=True)
+    frame = pose.add_mutually_exclusive_group(required=True)
+    frame.add_argument("--image")
+    frame.add_argument("--zenoh", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447: take a frame from the cell")
+    pose.add_argument("--out", required=True)
+    pose.add_argument("--target", choices=["markers", "chessboard"], default="markers")
+    pose.add_argument("--timeout", type=positive, default=ZENOH_WAIT_S, help="s to wait for a zenoh frame")
+    pose.set_defaults(run=pose_command)
+    overlap = commands.add_parser("overlap", help="shared floor region and consistency of calibrated cameras")
+    overlap.add_argument("calibrations", nargs="+", metavar="CAL_FILE")
+    overlap.add_argument("--cell", default=str(DEFAULT_CELL))
+    overlap.add_argument("--images", nargs="+", metavar="IMAGE", help="one simultaneous image per CAL_FILE")
+    overlap.set_defaults(run=overlap_command)
+    return root
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        return args.run(args)
+    except CalibrationError as error:
+        print(f"floorloop calibrate {args.command}: {error}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
