@@ -252,3 +252,12 @@ class ChargerDriver(ModbusStation):
     def reset_fault(self, timeout_s: float = 5.0) -> ChargerStatus:
         self._press(RESET_FAULT_COIL, timeout_s)
         return self.status()
+
+
+def connect_station(host: str, port: int = 502, unit_id: int = 1, **options) -> JobStationDriver | ChargerDriver:
+    """Connects the driver that fits the station at this address (by its device type register)."""
+    with ModbusStation(host, port, unit_id, **options) as probe:
+        kind = probe.device_type()
+    driver = (ChargerDriver if kind == StationType.CHARGER else JobStationDriver)(host, port, unit_id, **options)
+    driver.connect()
+    return driver
