@@ -1,15 +1,19 @@
 """Camera sources on real recordings written here: a video file (cv2.VideoWriter, MJPG in AVI), read
 by VideoFile and by VideoCaptureSource (OpenCV's capture, as for a device or a URL), and image
 folders (cv2.imwrite) with timestamps from a rate or from the file names; replays of several
-cameras merged in time; bad input (unreadable images, missing files, undatable names)."""
+cameras merged in time; zenoh frames among garbage; bad input (unreadable images, missing files,
+undatable names)."""
+import json
 import time
 
 import cv2
 import numpy as np
 import pytest
+import zenoh
 
 from floorloop.host.camera_source import (CameraSourceError, ImageFolder, ReplaySource, VideoCaptureSource,
-                                          VideoFile)
+                                          VideoFile, ZenohCameraSource)
+from floorloop.protocol.camera_frames import CameraFrame, encode_frame
 
 WIDTH, HEIGHT, FRAMES, RATE_HZ = 160, 120, 8, 20.0
 WAIT_S = 30.0  # generous: the machine is shared
@@ -166,4 +170,32 @@ def test_replay_merges_cameras_in_time_order(tmp_path):
         assert delivered == sorted(delivered) and len(delivered) == 2 * FRAMES
         assert [c for _, c in delivered[:4]] == ["cam0", "cam1", "cam0", "cam1"]
     finally:
+        source.close()
+
+
+def zenoh_session(listen: str | None = None, connect: str | None = None):
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps([listen]))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps([connect]))
+    return zenoh.open(config)
+
+
+def test_zenoh_source_survives_garbage_and_keeps_the_newest_frame(free_tcp_port):
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port}"
+    with zenoh_session(listen=endpoint) as camera_side, zenoh_session(connect=endpoint) as host_side:
+        source = ZenohCameraSource(host_side, "floorloop/test/camera/*/frame")
+        publisher = camera_side.declare_publisher("floorloop/test/camera/cam0/frame")
+        good = [encode_frame(CameraFrame("cam0", i, i / RATE_HZ, pattern(i))) for i in range(3)]
+        bad = [b"", b"FLCF", good[0][:-5], good[1][:30] + b"\xff" * (len(good[1]) - 30)]
+        deadline = time.monotonic() + WAIT_S
+        while time.monotonic() < deadline and source.frames_received < 4:  # two whole batches at least
+            for payload in bad + [good[2], good[0]]:  # newest first: an older frame must not replace it
+                publisher.put(payload)
+            time.sleep(0.05)
+        latest = source.latest()["cam0"]
+        assert latest.frame_id == 2 and frame_index(latest.image) == 2
+        assert source.frames_rejected >= len(bad)
         source.close()
