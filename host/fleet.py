@@ -102,6 +102,7 @@ class FleetController:
         self.camera_clocks = {name: DeviceClock() for name in calibrations}
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._abort = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_record_s = -math.inf
         self._reboots_handled = {robot_id: 0 for robot_id in drivers}
@@ -115,6 +116,10 @@ class FleetController:
             driver.set_param(ParamId.TELEMETRY_RATE_HZ, TELEMETRY_RATE_HZ)
         self._thread = threading.Thread(target=self._perceive, name="perception", daemon=True)
         self._thread.start()
+
+    def abort(self) -> None:
+        """Ends the running missions (failed, "aborted") at the next control tick; safe from any thread."""
+        self._abort.set()
 
     def close(self) -> None:
         self._stop.set()
@@ -233,7 +238,13 @@ class FleetController:
                          detail={"waypoints": mission.waypoints})
         period = 1.0 / self.settings.control_rate_hz
         next_tick = time.monotonic()
+        self._abort.clear()
         while any(m.state in ("driving", "settling") for m in missions):
+            if self._abort.is_set():
+                for mission in missions:
+                    if mission.state in ("driving", "settling"):
+                        self._finish(mission, "failed", time.monotonic(), "aborted")
+                break
             self._tick(missions, time.monotonic())
             next_tick += period
             time.sleep(max(0.0, next_tick - time.monotonic()))
@@ -243,7 +254,12 @@ class FleetController:
 
     def run_sequential(self, goals: dict[int, Goal]) -> list[Mission]:
         """The reference's mode: one robot at a time, in the order given."""
-        return [self.run({robot_id: goal})[0] for robot_id, goal in goals.items()]
+        missions = []
+        for robot_id, goal in goals.items():
+            if self._abort.is_set():
+                break
+            missions += self.run({robot_id: goal})
+        return missions
 
     def _tick(self, missions: list[Mission], now: float) -> None:
         self.poll_robots()

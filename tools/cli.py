@@ -7,11 +7,12 @@ import sys
 
 # name -> (module with a main(argv) -> int, one-line help)
 COMMANDS = {
-    "demo": ("floorloop.tools.demo", "the demo: protocol round trip against the C++ codec, then a SITL robot over UDP"),
+    "demo": ("floorloop.tools.demo", "the demo: protocol round trip, a SITL robot over UDP, then experiment (2) on the emulated cell"),
     "bench": ("floorloop.tools.bench", "the benchmarks, as ratios against baselines measured in the same run"),
     "provision": ("floorloop.tools.provision", "configure a robot over its serial console and check it"),
     "sim": ("floorloop.sim_bridge.cli", "start the emulated cell and print its endpoints"),
     "flash": ("floorloop.tools.flash", "build the robot firmware and upload it over USB serial"),
+    "run": ("floorloop.tools.run", "the host controller of a cell (real, or --sim): send robots to targets, stop"),
     "experiments": ("floorloop.tools.experiments", "the reference experiments on the emulated cell, against ground truth"),
     "plot": ("floorloop.tools.plot", "draw a recorded run: trajectories, error charts (PNG)"),
     "fuzz": ("floorloop.tools.live_fuzz", "fuzz a live robot over UDP, with a liveness probe after each batch"),

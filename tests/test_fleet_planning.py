@@ -1,0 +1,121 @@
+"""Paths around obstacles, the optimal assignment, and collision avoidance between robots that all
+move at once (unicycles integrated here, driven by the same go-to-target law as the robots)."""
+import itertools
+import math
+
+import pytest
+
+from floorloop.host.assignment import assign_targets
+from floorloop.host.collision_avoidance import RobotMotion, SafetyFilter
+from floorloop.host.go_to_target import GoToTargetGains, go_to_target
+from floorloop.host.path_planner import Box, NoPathError, PathPlanner
+
+PILLAR = Box(2.0, 1.35, 2.3, 1.65)
+
+
+def path_clear_of(box: Box, start, path, samples: int = 200) -> bool:
+    points = [start] + path
+    for a, b in zip(points, points[1:]):
+        for k in range(samples + 1):
+            f = k / samples
+            if box.contains(a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])):
+                return False
+    return True
+
+
+def test_a_path_bends_round_the_grown_obstacle_and_is_shortest():
+    planner = PathPlanner(6.0, 3.0, [PILLAR], clearance_m=0.16)
+    start, goal = (1.0, 1.5), (3.5, 1.5)
+    path = planner.plan(start, goal)
+    assert path[-1] == goal and len(path) == 3  # round two corners of the grown pillar
+    assert path_clear_of(PILLAR.grown(0.159), start, path)
+    grown = PILLAR.grown(0.16)
+    detour = (math.dist(start, (grown.x_min_m, grown.y_min_m)) + (grown.x_max_m - grown.x_min_m)
+              + math.dist((grown.x_max_m, grown.y_min_m), goal))
+    assert planner.path_length_m(start, goal) == pytest.approx(detour, abs=0.005)
+    assert planner.plan((1.0, 0.5), (3.5, 0.5)) == [(3.5, 0.5)]  # nothing in the way: straight
+
+
+def test_unreachable_goals_are_refused():
+    planner = PathPlanner(6.0, 3.0, [PILLAR, Box(0.0, 1.0, 6.0, 1.2)], clearance_m=0.16)
+    with pytest.raises(NoPathError):
+        planner.plan((1.0, 0.5), (1.0, 2.5))  # a wall across the arena
+    with pytest.raises(NoPathError):
+        planner.plan((1.0, 0.5), (2.1, 1.5))  # inside the pillar
+    with pytest.raises(NoPathError):
+        planner.plan((1.0, 0.5), (0.05, 0.5))  # too close to the wall
+
+
+def test_the_assignment_minimises_the_total_path_length():
+    planner = PathPlanner(6.0, 3.0, [PILLAR], clearance_m=0.16)
+    robots = {0: (0.5, 0.5), 1: (0.5, 1.5), 2: (0.5, 2.5)}
+    targets = {11: (1.0, 0.75), 13: (5.0, 0.75), 14: (1.0, 2.25)}
+    assignment = assign_targets(planner, robots, targets)
+    best = min(itertools.permutations(targets), key=lambda order: sum(
+        planner.path_length_m(robots[r], targets[t]) for r, t in zip(sorted(robots), order)))
+    assert assignment == dict(zip(sorted(robots), best))
+
+
+def simulate(starts, goals, obstacles=(), seconds=60.0, dt_s=0.02):
+    """Unicycles under go-to-target and the safety filter; the closest approach of any two centres."""
+    safety = SafetyFilter(6.0, 3.0, list(obstacles))
+    gains = GoToTargetGains(tolerance_m=0.002)
+    poses = {i: list(s) for i, s in enumerate(starts)}
+    arrived = dict.fromkeys(poses, False)
+    closest = math.inf
+    for k in range(int(seconds / dt_s)):
+        motions = {}
+        for i, (x, y, heading) in poses.items():
+            command = go_to_target(x, y, heading, *goals[i], gains)
+            arrived[i] = arrived[i] or command.arrived
+            motions[i] = (RobotMotion(x, y, heading, driven=False) if arrived[i] else
+                          RobotMotion(x, y, heading, command.linear_m_s, command.angular_rad_s))
+        if all(arrived.values()):
+            break
+        for i, (linear, angular) in safety.filter(motions, k * dt_s).items():
+            x, y, heading = poses[i]
+            poses[i] = [x + linear * math.cos(heading) * dt_s, y + linear * math.sin(heading) * dt_s,
+                        heading + angular * dt_s]
+        closest = min([closest] + [math.dist(poses[a][:2], poses[b][:2]) for a, b in itertools.combinations(poses, 2)])
+    errors = [math.dist(poses[i][:2], goals[i]) for i in poses]
+    return arrived, closest, errors, k * dt_s
+
+
+@pytest.mark.parametrize("name, starts, goals", [
+    ("head-on swap", [(1.0, 1.5, 0.0), (3.0, 1.5, math.pi)], [(3.0, 1.5), (1.0, 1.5)]),
+    ("three-way crossing", [(1.0, 1.5, 0.0), (3.0, 1.5, math.pi), (2.0, 0.5, math.pi / 2)],
+     [(3.0, 1.5), (1.0, 1.5), (2.0, 2.5)]),
+    ("two swapping pairs", [(1.0, 1.0, 0.0), (3.0, 2.0, math.pi), (1.0, 2.0, 0.0), (3.0, 1.0, math.pi)],
+     [(3.0, 2.0), (1.0, 1.0), (3.0, 1.0), (1.0, 2.0)]),
+])
+def test_symmetric_swaps_end_without_collision_or_deadlock(name, starts, goals):
+    arrived, closest, errors, took = simulate(starts, goals)
+    print(f"{name}: all arrived {all(arrived.values())} in {took:.1f} s, closest centres {closest * 1000:.0f} mm, "
+          f"final errors {[round(e * 1000, 2) for e in errors]} mm")
+    assert all(arrived.values())
+    assert closest > 0.2  # 0.14 m bodies: at least 6 cm of air between them whatever their heading
+    assert max(errors) <= 0.002
+
+
+def test_a_parked_robot_is_passed_round():
+    # A robot parked on the straight line to the goal (not driven: it takes no share of the effort).
+    safety = SafetyFilter(6.0, 3.0, [])
+    parked = RobotMotion(2.0, 1.5, 0.0, driven=False)
+    x, y, heading = 1.0, 1.5, 0.0
+    closest = math.inf
+    for k in range(3000):
+        command = go_to_target(x, y, heading, 3.0, 1.5, GoToTargetGains(tolerance_m=0.002))
+        if command.arrived:
+            break
+        linear, angular = safety.filter({0: RobotMotion(x, y, heading, command.linear_m_s, command.angular_rad_s),
+                                         1: parked}, k * 0.02)[0]
+        x, y, heading = x + linear * math.cos(heading) * 0.02, y + linear * math.sin(heading) * 0.02, heading + angular * 0.02
+        closest = min(closest, math.dist((x, y), (2.0, 1.5)))
+    print(f"passed the parked robot at {closest * 1000:.0f} mm, ended {math.dist((x, y), (3.0, 1.5)) * 1000:.2f} mm off")
+    assert command.arrived and closest > 0.2
+
+
+def test_the_filter_leaves_free_robots_alone():
+    safety = SafetyFilter(6.0, 3.0, [PILLAR])
+    wanted = {0: RobotMotion(1.0, 0.5, 0.3, 0.2, 0.7), 1: RobotMotion(5.0, 2.5, 2.0, 0.1, -0.4)}
+    assert safety.filter(wanted, 0.0) == {0: (0.2, 0.7), 1: (0.1, -0.4)}

@@ -1,0 +1,179 @@
+"""floorloop run: the host controller of a cell, against real robots and cameras or the emulated cell.
+
+    floorloop run [CELL] [--sim] [--zenoh ENDPOINT] [--secrets FILE] [--record FILE] [--do COMMAND]...
+
+Real cell: robots at the cell file's addresses with keys from the secrets file (or the environment),
+camera frames from zenoh at ENDPOINT. --sim starts the emulated cell instead and uses its endpoints.
+Commands, from --do (in order; then the program exits) or typed at the prompt:
+    go R T          send robot R to target T
+    all [T ...]     every robot to the targets given (default: the first targets of the cell), at once,
+                    with the optimal assignment
+    seq [T ...]     the same, one robot after the other (the reference's mode)
+    stop            stop every robot (ends the running missions)
+    estop           emergency stop of every robot (latched on each robot)
+    clear           clear the e-stop
+    status          robot poses, battery, link
+    quit
+A status line per robot is printed every --status-period seconds while missions run.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import threading
+
+from floorloop.host.calibration import CalibrationError
+from floorloop.host.cell_description import CellDescription, CellFileError
+from floorloop.host.fleet import FleetController, Mission
+from floorloop.host.recording import Recorder
+from floorloop.host.robot_driver import RobotDriverError
+from floorloop.host.secrets import SecretsError
+
+from .cell_session import DEFAULT_CELL, emulated_cell, fleet_session, robot_drivers, zenoh_client
+from .experiments import record_meta
+
+
+def status_lines(fleet: FleetController) -> list[str]:
+    lines = []
+    for robot_id, pose in fleet.poses().items():
+        driver = fleet.drivers[robot_id]
+        where = "not seen" if pose is None else f"x {pose[0]:6.3f} m  y {pose[1]:6.3f} m  heading {pose[2]:+5.2f} rad"
+        battery = f"{driver.telemetry.battery_v:4.2f} V" if driver.telemetry is not None else "  -- V"
+        rtt = driver.stats.median_rtt_s
+        link = (f"{'up' if driver.connected else 'DOWN'}, loss {driver.stats.ping_loss:4.0%}, "
+                f"rtt {rtt * 1000:5.1f} ms" if rtt is not None else "no round trip yet")
+        lines.append(f"robot {robot_id}: {where}  battery {battery}  link {link}")
+    return lines
+
+
+class Operator:
+    """Runs the operator's commands; missions run on a worker thread so stop and estop act at once."""
+
+    def __init__(self, fleet: FleetController, status_period_s: float):
+        self.fleet = fleet
+        self.status_period_s = status_period_s
+        self._worker: threading.Thread | None = None
+        self._pending_stop: str | None = None
+
+    def busy(self) -> bool:
+        return self._worker is not None and self._worker.is_alive()
+
+    def wait(self) -> None:
+        while self.busy():
+            self._worker.join(self.status_period_s)
+            if self.busy():
+                print("\n".join(status_lines(self.fleet)), flush=True)
+
+    def execute(self, line: str) -> bool:
+        """False when the operator asked to quit."""
+        words = line.split()
+        if not words:
+            return True
+        verb, args = words[0], words[1:]
+        if verb in ("stop", "estop"):
+            self._halt(verb)
+        elif verb == "quit":
+            self._halt("stop")
+            return False
+        elif self.busy():
+            print("missions are running: wait, or stop them first")
+        elif verb == "go" and len(args) == 2:
+            self._start(lambda: self.fleet.run({int(args[0]): int(args[1])}))
+        elif verb in ("all", "seq"):
+            targets = [int(a) for a in args] or sorted(self.fleet.cell.targets)[:len(self.fleet.drivers)]
+            assignment = self.fleet.assign(targets)
+            print("assignment: " + ", ".join(f"robot {r} -> target {t}" for r, t in assignment.items()))
+            run = self.fleet.run if verb == "all" else self.fleet.run_sequential
+            self._start(lambda: run(assignment))
+        elif verb == "clear":
+            for driver in self.fleet.drivers.values():
+                driver.clear_estop()
+        elif verb == "status":
+            print("\n".join(status_lines(self.fleet)))
+        else:
+            print(f"unknown command {line!r}; commands: go R T, all [T ...], seq [T ...], stop, estop, clear, "
+                  f"status, quit")
+        return True
+
+    def _start(self, missions) -> None:
+        def work():
+            try:
+                for mission in missions():
+                    print(describe(mission), flush=True)
+            except (RobotDriverError, ValueError) as error:
+                print(f"missions ended: {error}", flush=True)
+            finally:
+                halt, self._pending_stop = self._pending_stop, None
+                (self.fleet.estop_all if halt == "estop" else self.fleet.stop_all)()
+        self._worker = threading.Thread(target=work, daemon=True)
+        self._worker.start()
+
+    def _halt(self, how: str) -> None:
+        if self.busy():  # the worker owns the drivers: it stops the robots as it leaves
+            self._pending_stop = how
+            self.fleet.abort()
+            self._worker.join()
+        else:
+            (self.fleet.estop_all if how == "estop" else self.fleet.stop_all)()
+        print("every robot " + ("e-stopped" if how == "estop" else "stopped"), flush=True)
+
+
+def describe(mission: Mission) -> str:
+    took = f" in {mission.time_to_target_s:.1f} s" if mission.time_to_target_s is not None else ""
+    return f"robot {mission.robot_id} -> {mission.label}: {mission.state}{took}" + (
+        f" ({mission.reason})" if mission.reason else "")
+
+
+def operate(fleet: FleetController, commands: list[str] | None, status_period_s: float) -> None:
+    operator = Operator(fleet, status_period_s)
+    print("\n".join(status_lines(fleet)), flush=True)
+    if commands is not None:
+        for command in commands:
+            print(f"> {command}", flush=True)
+            if not operator.execute(command):
+                return
+            operator.wait()
+        return
+    for line in sys.stdin:
+        if not operator.execute(line):
+            return
+    operator.execute("quit")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="floorloop run", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("cell", nargs="?", default=str(DEFAULT_CELL))
+    parser.add_argument("--sim", action="store_true", help="start the emulated cell and drive it")
+    parser.add_argument("--zenoh", default="tcp/127.0.0.1:7447", help="where the camera frames are (real cell)")
+    parser.add_argument("--secrets", help="the secrets file with the robots' keys (real cell)")
+    parser.add_argument("--record", help="write the run to this JSON Lines file (floorloop plot draws it)")
+    parser.add_argument("--do", action="append", help="a command to run (repeatable); without, read stdin")
+    parser.add_argument("--status-period", type=float, default=2.0, help="seconds between status lines")
+    args = parser.parse_args(argv)
+    try:
+        with contextlib.ExitStack() as stack:
+            if args.sim:
+                sim, cell_file = stack.enter_context(emulated_cell(args.cell))
+                cell, session, endpoints = CellDescription.load(cell_file), sim.session, sim.endpoints
+            else:
+                cell, endpoints = CellDescription.load(args.cell), None
+                session = zenoh_client(args.zenoh)
+                stack.callback(session.close)
+            recorder = None
+            if args.record:
+                recorder = stack.enter_context(Recorder(args.record, overwrite=True))
+                record_meta(recorder, cell, "parallel", {"command": "floorloop run"})
+            drivers = robot_drivers(cell, endpoints, args.secrets)
+            fleet = stack.enter_context(fleet_session(cell, session, drivers, recorder=recorder))
+            print(f"cell {cell.name}: {len(drivers)} robots, cameras {sorted(fleet.perception)}", flush=True)
+            operate(fleet, args.do, args.status_period)
+        return 0
+    except (CalibrationError, CellFileError, SecretsError, RobotDriverError, OSError) as error:
+        print(f"floorloop run: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
