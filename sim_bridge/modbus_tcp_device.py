@@ -9,12 +9,14 @@ which kind of device it reached. Every unit id is answered, as most Modbus TCP d
 from __future__ import annotations
 
 import asyncio
+import struct
 import threading
 from dataclasses import dataclass
 from typing import Protocol
 
 from pymodbus.constants import ExcCodes
 from pymodbus.pdu import ExceptionResponse, ModbusPDU
+from pymodbus.pdu.decoders import DecodePDU
 from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
@@ -40,6 +42,33 @@ class _IllegalFunction(ModbusPDU):
 ILLEGAL_FUNCTIONS = [type(f"IllegalFunction{code}", (_IllegalFunction,), {"function_code": code})
                      for code in range(1, 0x80) if code not in SUPPORTED_FUNCTION_CODES]
 
+
+def _length_checked(request_class: type[ModbusPDU]) -> type[ModbusPDU]:
+    """pymodbus's request, answering a malformed body (short, long, a count out of range) with
+    exception 03 and the request's function code, as the Modbus spec has it; pymodbus alone
+    answers those with an exception under function code 0."""
+
+    class LengthChecked(request_class):
+        malformed = False
+
+        def decode(self, data: bytes) -> None:
+            try:
+                super().decode(data)
+                # the length the body announces (rtu size less id, function and CRC) must be its length
+                self.malformed = request_class.calculateRtuFrameSize(bytes(2) + data) != len(data) + 4
+            except (ValueError, IndexError, struct.error):
+                self.malformed = True
+
+        async def datastore_update(self, context, device_id: int) -> ModbusPDU:
+            if self.malformed:
+                return ExceptionResponse(self.function_code, ExcCodes.ILLEGAL_VALUE)
+            return await super().datastore_update(context, device_id)
+
+    LengthChecked.__name__ = f"LengthChecked{request_class.__name__}"
+    return LengthChecked
+
+
+CHECKED_REQUESTS = [_length_checked(DecodePDU.pdu_table[code][0]) for code in sorted(SUPPORTED_FUNCTION_CODES)]
 
 class RegisterModel(Protocol):
     """What a device model offers its Modbus server. Writes raise ValueError for a value the
@@ -121,7 +150,7 @@ class ModbusTcpDevice:
 
     async def _listen(self) -> None:
         self._server = ModbusTcpServer(self._sim_device(), address=(self.config.host, self.config.port),
-                                       custom_pdu=ILLEGAL_FUNCTIONS)
+                                       custom_pdu=ILLEGAL_FUNCTIONS + CHECKED_REQUESTS)
         await self._server.serve_forever(background=True)
         self.address = self._server.transport.sockets[0].getsockname()[:2]
 

@@ -6,6 +6,8 @@ import time
 
 import pytest
 import serial
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from floorloop.host.gripper_driver import (Activation, GripperError, GripperFaultError, GripperNotActivated,
                                            ObjectState,
@@ -13,6 +15,7 @@ from floorloop.host.gripper_driver import (Activation, GripperError, GripperFaul
 from floorloop.sim_bridge.gripper_device import GripperConfig, GripperDevice
 from floorloop.sim_bridge.modbus_rtu import crc16_modbus
 from floorloop.sim_bridge.robotiq_gripper import Fault, GripperTimings
+from floorloop.sim_bridge.robotiq_urcap import answer
 
 COUNT_M = 0.085 / 255
 READ_STATUS = bytes.fromhex("090407D00003")  # the manual's "read gripper status" request
@@ -213,3 +216,31 @@ def test_urcap_bad_lines_are_refused_and_the_socket_keeps_serving(gripper, urcap
     assert other.get("STA") == 0
     other.sock.close()
     assert urcap.get("POS") == 0
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(function_code=st.sampled_from([3, 4, 6, 16, 23, 1, 5, 8, 43, 0x7F, 0x83]), data=st.binary(max_size=24))
+def test_every_frame_with_a_good_crc_for_this_slave_gets_exactly_one_well_formed_answer(line, function_code, data):
+    line.write(framed(bytes([9, function_code]) + data))
+    header = line.read(2)
+    assert len(header) == 2 and header[0] == 9 and header[1] in (function_code, function_code | 0x80)
+    if header[1] & 0x80:
+        rest = line.read(3)  # exception code, CRC
+    elif header[1] in (3, 4, 23):
+        count = line.read(1)
+        rest = count + line.read(count[0] + 2)
+    else:  # 6 and 16 echo address and value/count
+        rest = line.read(6)
+    reply = header + rest
+    assert crc16_modbus(reply[:-2]) == reply[-2:], reply.hex()
+
+
+def test_urcap_answers_any_bytes_with_one_of_its_three_kinds_of_reply():
+    gripper_model = GripperDevice(GripperConfig(serve_urcap=False)).model
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.binary(max_size=64))
+    def check(line):
+        reply = answer(gripper_model, line)
+        assert reply in (b"ack", b"?\n") or reply.endswith(b"\n") and reply.split()[0] in line.split()
+    check()

@@ -6,6 +6,8 @@ import struct
 import time
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pymodbus.client import ModbusTcpClient
 
 from floorloop.host.station_driver import (ChargerDriver, ChargerState, JobState, JobStationDriver, StartResult,
@@ -206,6 +208,10 @@ def test_garbage_floods_and_half_frames_leave_the_station_serving(printer):
             s.sendall(mbap(7, b"\x04\x01\x00\x00\x01"))
             reply = s.recv(64)
             assert reply == mbap(7, b"\x04\x02\x00\x01")  # the printer's device type
+            s.sendall(mbap(8, b"\x01\x00"))  # read coils, body cut short
+            assert s.recv(64) == mbap(8, b"\x81\x03")
+            s.sendall(mbap(9, b"\x03\x00\x00\x00\x01\xff"))  # a byte too many
+            assert s.recv(64) == mbap(9, b"\x83\x03")
         driver.start_job()
         assert driver.wait_until_done().job_counter == 1
 
@@ -224,3 +230,46 @@ def test_reconnect_after_the_station_restarts(printer):
     finally:
         driver.disconnect()
         restarted.stop()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(function_code=st.integers(min_value=1, max_value=0x7F), data=st.binary(max_size=16),
+       transaction=st.integers(min_value=0, max_value=0xFFFF))
+def test_any_request_in_a_good_header_is_answered_with_a_matching_reply_or_exception(laser, function_code, data,
+                                                                                     transaction):
+    host, port = address(laser)
+    with socket.create_connection((host, port), timeout=5) as s:
+        s.sendall(mbap(transaction, bytes([function_code]) + data))
+        header = recv_exactly(s, 8)
+        if not header:
+            return  # the server may drop a connection whose PDU it cannot frame; others go on
+        tid, protocol, length, unit, code = struct.unpack(">HHHBB", header)
+        assert (tid, protocol, unit) == (transaction, 0, 1) and code in (function_code, function_code | 0x80)
+        body = recv_exactly(s, length - 2)
+        assert len(body) == length - 2
+        if code & 0x80:
+            assert body[0] in (1, 2, 3, 4)
+
+
+def recv_exactly(s: socket.socket, size: int) -> bytes:
+    data = b""
+    while len(data) < size:
+        chunk = s.recv(size - len(data))
+        if not chunk:
+            return data
+        data += chunk
+    return data
+
+
+def test_after_fuzzing_the_laser_still_runs_jobs(laser):
+    for function_code in range(1, 0x80):
+        host, port = address(laser)
+        with socket.create_connection((host, port), timeout=5) as s:
+            s.sendall(mbap(function_code, bytes([function_code]) + bytes(range(function_code % 9))))
+            recv_exactly(s, 8)
+    with job_driver(laser) as driver:
+        driver.reset_fault()
+        laser.model.set_part_in_tray(False)
+        driver.set_job_duration(0.2)
+        driver.start_job()
+        assert driver.wait_until_done().state == JobState.DONE
