@@ -16,7 +16,7 @@ from pymodbus.exceptions import ModbusException
 REQUEST_ADDRESS = 0x03E8
 STATUS_ADDRESS = 0x07D0
 DEFAULT_SLAVE_ID = 9
-RACT, RGTO, RATR, RARD = 0x01, 0x08, 0x10, 0x20
+RACT, RGTO = 0x01, 0x08  # action request bits
 CURRENT_A_PER_COUNT = 0.010
 
 FAULT_TEXT = {

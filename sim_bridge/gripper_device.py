@@ -3,6 +3,7 @@ interface on a pseudo-terminal (slave id 9; the host opens the pty as it opens /
 115200 8N1) and behind the URCap socket a UR controller serves on 63352."""
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -23,6 +24,9 @@ WRITE_FUNCTION_CODES = (6, 16, 23)
 @dataclass(frozen=True)
 class GripperConfig:
     slave_id: int = ROBOTIQ_SLAVE_ID
+    # a stable path for the pty (a symlink, made at start and removed at stop), so a host's
+    # configuration can name the port as it names /dev/ttyUSB0; None: only the pty's own path
+    serial_link: str | None = None
     urcap_host: str = "127.0.0.1"
     urcap_port: int = 63352  # 0: a free port
     serve_urcap: bool = True
@@ -69,6 +73,10 @@ class GripperDevice:
         self._clock = DeviceClock(self.model.step, config.clock_period_s, "gripper-clock") if config.own_clock else None
 
     def start(self) -> None:
+        if self.config.serial_link is not None:
+            if os.path.islink(self.config.serial_link):
+                os.unlink(self.config.serial_link)  # left by an earlier run that was killed
+            os.symlink(self.rtu.path, self.config.serial_link)
         self.rtu.start()
         if self.urcap is not None:
             self.urcap.start()
@@ -81,12 +89,14 @@ class GripperDevice:
         if self.urcap is not None:
             self.urcap.stop()
         self.rtu.stop()
+        if self.config.serial_link is not None and os.path.islink(self.config.serial_link):
+            os.unlink(self.config.serial_link)
 
     def step(self, dt_s: float) -> None:
         self.model.step(dt_s)
 
     def endpoints(self) -> dict[str, str]:
-        endpoints = {"gripper_serial": self.rtu.path}
+        endpoints = {"gripper_serial": self.config.serial_link or self.rtu.path}
         if self.urcap is not None:
             host, port = self.urcap.address
             endpoints["gripper_urcap"] = f"{host}:{port}"

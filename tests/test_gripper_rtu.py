@@ -9,7 +9,7 @@ import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from floorloop.host.gripper_driver import (Activation, GripperError, GripperFaultError, GripperNotActivated,
+from floorloop.host.gripper_driver import (Activation, GripperConnectionError, GripperFaultError, GripperNotActivated,
                                            ObjectState,
                                            RobotiqGripperDriver)
 from floorloop.sim_bridge.gripper_device import GripperConfig, GripperDevice
@@ -114,9 +114,22 @@ def test_reconnect_reads_the_state_back(driver):
     assert status.activation == Activation.ACTIVE and status.width_m == pytest.approx(0.020, abs=COUNT_M)
 
 
-def test_a_wrong_port_is_a_connection_error():
-    with pytest.raises(GripperError):
+def test_the_gripper_can_appear_under_a_stable_path(tmp_path):
+    link = tmp_path / "ttyRobotiq"
+    with GripperDevice(GripperConfig(serial_link=str(link), serve_urcap=False)) as device:
+        assert device.endpoints()["gripper_serial"] == str(link)
+        with RobotiqGripperDriver(str(link)) as driver:
+            assert driver.status().activation == Activation.RESET
+    assert not link.exists()
+
+
+def test_a_wrong_port_or_slave_id_is_a_connection_error(gripper):
+    with pytest.raises(GripperConnectionError):
         RobotiqGripperDriver("/dev/floorloop-no-such-port").connect()
+    with RobotiqGripperDriver(gripper.endpoints()["gripper_serial"], slave_id=5, timeout_s=0.2, retries=0) as other:
+        with pytest.raises(GripperConnectionError):
+            other.status()  # nobody answers for slave 5
+    assert gripper.rtu.counters.other_slave >= 1
 
 
 def test_the_manuals_frames_get_the_manuals_answers(line):
