@@ -13,6 +13,7 @@ import hmac
 import json
 import math
 import re
+import sys
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any, Callable
@@ -120,8 +121,8 @@ class MirRestApi:
         r("GET", "positions/(?P<guid>[^/]+)/docking_offsets", self.get_position_docking_offsets)
         r("GET", "docking_offsets", lambda m, b, q: (200, [self._docking_offset_summary(d) for d in self.engine.docking_offsets.values()]))
         r("GET", "docking_offsets/(?P<guid>[^/]+)", self.get_docking_offset)
-        r("GET", "actions", lambda m, b, q: (200, [{"action_type": t, "name": n, "url": f"/v2.0.0/actions/{t}"}
-                                                    for t, (n, _) in ACTION_CATALOGUE.items()]))
+        r("GET", "actions", lambda m, b, q: (200, [{**self._action_definition(t), "url": f"/v2.0.0/actions/{t}"}
+                                                    for t in ACTION_CATALOGUE]))
         r("GET", "actions/(?P<type>[^/]+)", self.get_action_definition)
         r("GET", "mission_groups", lambda m, b, q: (200, [self._group_summary(g) for g in self.engine.groups.values()]))
         r("POST", "mission_groups", self.post_group)
@@ -189,7 +190,7 @@ class MirRestApi:
             "allowed_methods": None, "battery_percentage": round(base.battery_percent, 1),
             "battery_time_remaining": int(base.battery_time_remaining_s()),
             "distance_to_next_target": round(base.distance_to_goal_m(), 4), "errors": [dict(x) for x in e.errors],
-            "footprint": FOOTPRINT, "joystick_low_speed_mode_enabled": False, "joystick_web_session_id": "",
+            "footprint": FOOTPRINT, "hook_status": {"available": False}, "joystick_low_speed_mode_enabled": False, "joystick_web_session_id": "",
             "map_id": e.map_id, "mission_queue_id": current.id if current else None,
             "mission_queue_url": f"/v2.0.0/mission_queue/{current.id}" if current else None,
             "mission_text": e.mission_text, "mode_id": MODE_MISSION, "mode_key_state": "idle", "mode_text": "Mission",
@@ -288,7 +289,7 @@ class MirRestApi:
     def get_position_type(self, m, body, query) -> tuple[int, dict]:
         if not m["id"].isdigit() or int(m["id"]) not in POSITION_TYPES:
             raise ApiError(404, "not_found", f"No position type {m['id']!r}")
-        return 200, self._position_type(int(m["id"]))
+        return 200, {**self._position_type(int(m["id"])), "hidden": False, "reachable_for_robot": True}
 
     @staticmethod
     def _position_summary(p: PositionRecord) -> dict:
@@ -364,9 +365,12 @@ class MirRestApi:
 
     # --- action definitions, groups, missions --------------------------------------------
     def get_action_definition(self, m, body, query) -> tuple[int, dict]:
-        action_type = m["type"]
-        if action_type not in ACTION_CATALOGUE:
-            raise ApiError(404, "not_found", f"No action type {action_type!r}")
+        if m["type"] not in ACTION_CATALOGUE:
+            raise ApiError(404, "not_found", f"No action type {m['type']!r}")
+        return 200, self._action_definition(m["type"])
+
+    @staticmethod
+    def _action_definition(action_type: str) -> dict:
         name, specs = ACTION_CATALOGUE[action_type]
         kinds = {"float": "Float", "int": "Integer", "register": "Integer", "bool": "Boolean", "duration": "Duration",
                  "position": "Guid", "docking_offset": "Guid", "choice": "Choice", "string": "String"}
@@ -374,8 +378,8 @@ class MirRestApi:
                        "default": s.default, "min": s.min, "max": s.max, "nullable": s.nullable,
                        "constraints": {"default": s.default, "min": s.min, "max": s.max, "choices": list(s.choices)}}
                       for s in specs]
-        return 200, {"action_type": action_type, "name": name, "description": name, "descriptions": [], "help": "",
-                     "mission_group_id": "", "parameters": parameters}
+        return {"action_type": action_type, "name": name, "description": name, "descriptions": [], "help": "",
+                "mission_group_id": "", "parameters": parameters}
 
     @staticmethod
     def _group_summary(g: dict) -> dict:
@@ -581,7 +585,8 @@ class MirRestApi:
 
     @staticmethod
     def _modbus_link(x: dict) -> dict:
-        return {**x, "url": f"/v2.0.0/modbus/missions/{x['guid']}", **CREATED_BY, **ALLOWED}
+        return {**x, "id": x["coil_id"], "mission": f"/v2.0.0/missions/{x['mission_id']}",
+                "url": f"/v2.0.0/modbus/missions/{x['guid']}", **CREATED_BY, **ALLOWED}
 
     def _find_link(self, guid: str) -> dict:
         try:
@@ -632,6 +637,7 @@ def _reject_constant(name: str):
 
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"  # keep-alive, as requests/httpx clients expect
+    default_request_version = "HTTP/1.0"  # so a garbled request line still gets a status line with its 400
     server_version = "MiR-Emulator"
     timeout = 30  # a silent or trickling client loses its connection, not a thread forever
     api: MirRestApi
@@ -724,14 +730,22 @@ class _Handler(BaseHTTPRequestHandler):
         self._dispatch("DELETE")
 
 
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+
+    def handle_error(self, request, client_address) -> None:
+        if isinstance(sys.exc_info()[1], (ConnectionError, TimeoutError)):
+            return  # the client hung up or went silent: nothing to report
+        super().handle_error(request, client_address)
+
+
 class MirRestServer:
     """The HTTP server on (host, port); port 0 picks a free one. Runs in its own threads."""
 
     def __init__(self, engine: MissionEngine, host: str, port: int, users: dict[str, str], booting: Callable[[], bool]):
         handler = type("MirHandler", (_Handler,), {"api": MirRestApi(engine, users), "lock": engine.lock,
                                                    "booting": staticmethod(booting)})
-        self.httpd = ThreadingHTTPServer((host, port), handler)
-        self.httpd.daemon_threads = True
+        self.httpd = _Server((host, port), handler)
         self._thread: threading.Thread | None = None
 
     @property
