@@ -68,8 +68,9 @@ class GripperDevice:
     def __init__(self, config: GripperConfig = GripperConfig()):
         self.config = config
         self.model = Robotiq2F85(config.timings)
-        self.rtu = RtuSlave(RtuLineConfig(config.slave_id, ROBOTIQ_FUNCTION_CODES), GripperRegisters(self.model))
+        # the socket first: a taken port fails here, before a pty is opened
         self.urcap = UrcapSocketServer(self.model, config.urcap_host, config.urcap_port) if config.serve_urcap else None
+        self.rtu = RtuSlave(RtuLineConfig(config.slave_id, ROBOTIQ_FUNCTION_CODES), GripperRegisters(self.model))
         self._clock = DeviceClock(self.model.step, config.clock_period_s, "gripper-clock") if config.own_clock else None
 
     def start(self) -> None:

@@ -146,7 +146,11 @@ class ModbusTcpDevice:
 
     def start(self) -> None:
         self._thread.start()
-        asyncio.run_coroutine_threadsafe(self._listen(), self._loop).result(timeout=10)
+        try:
+            asyncio.run_coroutine_threadsafe(self._listen(), self._loop).result(timeout=10)
+        except RuntimeError as error:  # pymodbus's way of saying the address is taken
+            self.stop()
+            raise OSError(f"cannot serve Modbus TCP on {self.config.host}:{self.config.port}: {error}") from error
 
     async def _listen(self) -> None:
         self._server = ModbusTcpServer(self._sim_device(), address=(self.config.host, self.config.port),
@@ -157,7 +161,7 @@ class ModbusTcpDevice:
     def stop(self) -> None:
         if self._loop.is_closed():
             return  # stopped already
-        if self._server is not None:
+        if self._server is not None and self._server.transport:
             asyncio.run_coroutine_threadsafe(self._server.shutdown(), self._loop).result(timeout=10)
         self._loop.call_soon_threadsafe(self._loop.stop)
         self._thread.join(timeout=5)

@@ -273,3 +273,13 @@ def test_after_fuzzing_the_laser_still_runs_jobs(laser):
         driver.set_job_duration(0.2)
         driver.start_job()
         assert driver.wait_until_done().state == JobState.DONE
+
+
+def test_a_taken_port_is_a_clear_error(printer):
+    host, port = address(printer)
+    second = StationDevice("printer", PrintingMachine(), StationConfig(ModbusTcpConfig(host, port)))
+    with pytest.raises(OSError, match=f"{host}:{port}"):
+        second.start()
+    second.stop()
+    with job_driver(printer) as driver:
+        assert driver.status().state == JobState.IDLE  # the first one is untouched
