@@ -101,6 +101,7 @@ class ModbusStation:
         self.host, self.port, self.unit_id = host, port, unit_id
         self.poll_period_s = poll_period_s
         self._client = ModbusTcpClient(host, port=port, timeout=timeout_s, retries=retries)
+        self._type: StationType | None = None  # read once per connection
 
     def connect(self) -> None:
         if not self._client.connect():
@@ -111,6 +112,7 @@ class ModbusStation:
 
     def reconnect(self) -> None:
         self.disconnect()
+        self._type = None  # another device may answer at this address now
         self.connect()
 
     def __enter__(self):
@@ -152,11 +154,13 @@ class ModbusStation:
         self._call("write holding register", self._client.write_register, address, value)
 
     def device_type(self) -> StationType:
-        code = self._input_registers(DEVICE_TYPE_REGISTER, 1)[0]
-        try:
-            return StationType(code)
-        except ValueError:
-            raise StationError(f"unknown device type {code}") from None
+        if self._type is None:
+            code = self._input_registers(DEVICE_TYPE_REGISTER, 1)[0]
+            try:
+                self._type = StationType(code)
+            except ValueError:
+                raise StationError(f"unknown device type {code}") from None
+        return self._type
 
     def _press(self, coil: int, timeout_s: float) -> None:
         """Writes a command coil and waits for the station's scan to take it (it reads 0 again)."""
