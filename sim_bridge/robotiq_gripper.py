@@ -252,7 +252,10 @@ class Robotiq2F85:
         """Moves at most travel_m towards the target, stopping at the object; True on contact."""
         step = travel_m * self._counts_per_m()
         closing = target_count > self.position_count
-        new = min(target_count, self.position_count + step) if closing else max(target_count, self.position_count - step)
+        if closing:
+            new = min(target_count, self.position_count + step)
+        else:
+            new = max(target_count, self.position_count - step)
         contact = self._contact_count(closing)
         if contact is not None and (closing and self.position_count <= contact <= new
                                     or not closing and new <= contact <= self.position_count):

@@ -316,7 +316,8 @@ class ChargingStation:
     input_register_count = 6
     device_type = CHARGER_TYPE
 
-    def __init__(self, spec: ChargerSpec = ChargerSpec(), current_limit_a: float = 10.0):
+    # 26.4 A: the charger current sim_bridge/mir_base.py charges its battery with
+    def __init__(self, spec: ChargerSpec = ChargerSpec(), current_limit_a: float = 26.4):
         self.spec = spec
         self._lock = threading.RLock()
         self.robot_on_contacts = False
