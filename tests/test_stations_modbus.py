@@ -221,7 +221,7 @@ def test_reconnect_after_the_station_restarts(printer):
     driver = job_driver(printer)
     printer.stop()
     with pytest.raises(StationConnectionError):
-        wait_for(lambda: driver.status() and False, timeout_s=5)
+        driver.status()
     restarted = StationDevice("printer", PrintingMachine(), StationConfig(ModbusTcpConfig(host, port)))
     restarted.start()
     try:
