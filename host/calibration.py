@@ -173,6 +173,7 @@ class CameraIntrinsics:
 class ChessboardCalibration:
     intrinsics: CameraIntrinsics
     rejected: dict[str, str]  # view -> why it was not used
+    corners_px: dict[str, np.ndarray]  # view -> the (N, 2) inner corners found, for the views used
     board_poses: dict[str, tuple[np.ndarray, np.ndarray]]  # view -> board-to-camera rvec, tvec
     standard_deviations: dict[str, float]  # fx fy cx cy (px), k1 k2 p1 p2 k3: OpenCV's estimate
 
@@ -233,7 +234,7 @@ def _calibrate(name: str, width: int, height: int, corners: dict[str, np.ndarray
                                   {n: float(e) for n, e in zip(corners, per_view.reshape(-1))})
     poses = {n: (r.reshape(3), t.reshape(3)) for n, r, t in zip(corners, rvecs, tvecs)}
     names = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"]
-    return ChessboardCalibration(intrinsics, rejected, poses,
+    return ChessboardCalibration(intrinsics, rejected, corners, poses,
                                  dict(zip(names, map(float, deviations.reshape(-1)[:len(names)]))))
 
 

@@ -121,3 +121,64 @@ def marker_agreement(calibrations: dict[str, CameraCalibration], detections: dic
             pose = marker_pose(calibrations[name], marker_id, corners, marker_height_m(marker_id))
             seen.setdefault(marker_id, {})[name] = (pose.x_m, pose.y_m)
     return [MarkerAgreement(i, positions) for i, positions in sorted(seen.items()) if len(positions) >= 2]
+
+
+# Feature cross-check: SIFT finds the floor's own texture and the targets in both images (ORB finds
+# more, but its corners sit ~0.5 px off, SIFT's ~0.1 px); Lowe's ratio test, then a RANSAC homography
+# between the undistorted points keeps the matches consistent with one floor plane, with no use of the
+# calibrations being checked.
+SIFT_FEATURES = 4000
+RATIO_TEST = 0.8
+HOMOGRAPHY_THRESHOLD_PX = 2.0
+MIN_FEATURE_MATCHES = 12
+
+
+@dataclass(frozen=True)
+class FeatureCrossCheck:
+    """Two calibrations checked against floor features both cameras see: a's pixels taken to the
+    floor through a's calibration, then into b's image through b's, against where b saw them; and b's
+    pose solved afresh from those floor points, against b's calibration."""
+    cameras: tuple[str, str]
+    matches: int
+    residual_median_px: float
+    residual_p95_px: float
+    position_offset_m: float  # b's camera centre, solved from a's floor points, vs b's calibration
+    rotation_offset_rad: float
+
+
+def feature_cross_check(a: CameraCalibration, image_a: np.ndarray, b: CameraCalibration, image_b: np.ndarray,
+                        height_m: float = 0.0) -> FeatureCrossCheck:
+    """Images of the same moment (or of a static floor), taken with nothing standing on the shared floor
+    that is not at height_m (robots are rejected as outliers when few)."""
+    sift = cv2.SIFT_create(nfeatures=SIFT_FEATURES)
+    keys_a, descriptors_a = sift.detectAndCompute(image_a, None)
+    keys_b, descriptors_b = sift.detectAndCompute(image_b, None)
+    if descriptors_a is None or descriptors_b is None:
+        raise CalibrationError(f"{a.name} & {b.name}: no features to match")
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(descriptors_a, descriptors_b, k=2)
+    good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < RATIO_TEST * p[1].distance]
+    if len(good) < MIN_FEATURE_MATCHES:
+        raise CalibrationError(f"{a.name} & {b.name}: {len(good)} feature matches, at least {MIN_FEATURE_MATCHES} "
+                               "needed (do the images overlap?)")
+    pixels_a = np.array([keys_a[m.queryIdx].pt for m in good])
+    pixels_b = np.array([keys_b[m.trainIdx].pt for m in good])
+    # Undistorted to ideal pinhole pixels of each camera, so one homography holds for the plane.
+    ideal_a = cv2.undistortPoints(pixels_a.reshape(-1, 1, 2), a.camera_matrix, a.distortion, P=a.camera_matrix)
+    ideal_b = cv2.undistortPoints(pixels_b.reshape(-1, 1, 2), b.camera_matrix, b.distortion, P=b.camera_matrix)
+    _, inliers = cv2.findHomography(ideal_a, ideal_b, cv2.RANSAC, HOMOGRAPHY_THRESHOLD_PX)
+    keep = inliers is not None and inliers.ravel().astype(bool)
+    if keep is False or keep.sum() < MIN_FEATURE_MATCHES:
+        raise CalibrationError(f"{a.name} & {b.name}: too few feature matches agree on one floor plane")
+    floor = a.pixels_to_plane(pixels_a[keep], height_m)
+    residual = np.linalg.norm(b.project(floor) - pixels_b[keep], axis=1)
+    ok, rvec, tvec = cv2.solvePnP(floor, pixels_b[keep], b.camera_matrix, b.distortion, b.rvec.copy(), b.tvec.copy(),
+                                  useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise CalibrationError(f"{a.name} & {b.name}: no pose of {b.name} fits the matched floor points")
+    rvec, tvec = cv2.solvePnPRefineLM(floor, pixels_b[keep], b.camera_matrix, b.distortion, rvec, tvec)
+    rotation = cv2.Rodrigues(rvec)[0]
+    position = -rotation.T @ tvec.reshape(3)
+    turn = cv2.Rodrigues(rotation @ b.rotation.T)[0]
+    return FeatureCrossCheck((a.name, b.name), int(keep.sum()), float(np.median(residual)),
+                             float(np.percentile(residual, 95)), float(np.linalg.norm(position - b.position_m)),
+                             float(np.linalg.norm(turn)))

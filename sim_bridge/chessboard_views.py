@@ -47,7 +47,7 @@ class ChessboardViewRenderer:
         self.spec = spec
         self.squares = squares
         self.square_m = square_m
-        self._floor = CameraRenderer(cell, spec, seed)
+        self.floor = CameraRenderer(cell, spec, seed)  # the camera's view of the floor behind the board
         self._vignette = _vignette(self.camera, spec.vignetting)
         self._rng = np.random.default_rng([seed, 0xB0A2D])
         # Normalized image coordinates of every pixel centre, one pixel wider all round (for interpolation).
@@ -92,7 +92,7 @@ class ChessboardViewRenderer:
 
     def render(self, pose: BoardPose, t_s: float = 0.0) -> np.ndarray:
         """The frame at t_s (the floor behind the board as the cell camera sees it then)."""
-        frame = self._floor.render([], t_s).astype(np.float32)
+        frame = self.floor.render([], t_s).astype(np.float32)
         outline = self.outline_world(pose)
         if not self.camera.in_view(outline).all():
             raise ValueError("the board is not wholly in front of the camera")

@@ -3,7 +3,9 @@ front of each camera (rendered through the camera's own model), each camera's po
 targets and from a chessboard on the floor with those intrinsics, the two cameras' overlap and their
 agreement on markers both see, `floorloop calibrate` end to end, and bad input."""
 import json
+import math
 import threading
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -12,7 +14,7 @@ import zenoh
 
 from floorloop.host.calibration import (CalibrationError, CameraCalibration, CameraIntrinsics, calibrate_intrinsics,
                                         solve_pose_from_floor_chessboard, solve_pose_from_floor_markers)
-from floorloop.host.camera_overlap import marker_agreement, pairwise_overlaps
+from floorloop.host.camera_overlap import feature_cross_check, marker_agreement, pairwise_overlaps
 from floorloop.host.localization import detect_markers, make_detector
 from floorloop.protocol.camera_frames import CameraFrame, encode_frame
 from floorloop.sim_bridge.camera import CameraModel, CameraRenderer, RobotView
@@ -32,15 +34,38 @@ ROBOTS_IN_OVERLAP = [RobotView(0, 2.5, 1.0, 0.3), RobotView(1, 3.5, 2.1, 2.0), R
 
 
 @pytest.fixture(scope="module")
-def views():
-    """Per camera: VIEWS rendered views of the board held at poses spread over the image."""
+def held_boards():
+    """Per camera: the renderer, VIEWS board poses spread over the image, and their views by file name."""
     rendered = {}
     for name, spec in CAMERAS.items():
         renderer = ChessboardViewRenderer(CELL, spec, seed=CELL.sim.seed)
         poses = calibration_poses(renderer, VIEWS, seed=3)
         assert len(poses) == VIEWS
-        rendered[name] = {f"{name}_{i:02d}.png": renderer.render(pose, i / spec.rate_hz) for i, pose in enumerate(poses)}
+        images = {f"{name}_{i:02d}.png": renderer.render(pose, i / spec.rate_hz) for i, pose in enumerate(poses)}
+        rendered[name] = (renderer, poses, images)
     return rendered
+
+
+@pytest.fixture(scope="module")
+def views(held_boards):
+    return {name: images for name, (_, _, images) in held_boards.items()}
+
+
+def test_held_board_views_put_the_corners_where_the_camera_model_projects_them(held_boards, intrinsics):
+    """The renderer against OpenCV's detector: every view's board found, its corners at their projections."""
+    renderer, poses, images = held_boards["cam0"]
+    corners = intrinsics["cam0"].corners_px
+    assert sorted(corners) == sorted(images)
+    errors = []
+    for pose, view in zip(poses, images):
+        assert renderer.fully_visible(pose)
+        found, truth = corners[view], renderer.inner_corners_px(pose)
+        # An 8 x 6 board is symmetric under a half turn: OpenCV may start from either end.
+        errors.append(min(np.linalg.norm(found - truth, axis=1).max(), np.linalg.norm(found[::-1] - truth, axis=1).max()))
+    tilts = [math.degrees(math.acos(abs(pose.rotation[:, 2] @ renderer.camera.R[2]))) for pose in poses]
+    print(f"\ncam0 held board: {len(poses)} views, tilted {min(tilts):.0f}-{max(tilts):.0f} deg to the optical axis; "
+          f"detected corners vs projection: worst per view median {np.median(errors):.3f} px, max {max(errors):.3f} px")
+    assert max(errors) < 0.5
 
 
 @pytest.fixture(scope="module")
@@ -49,10 +74,9 @@ def intrinsics(views):
 
 
 @pytest.fixture(scope="module")
-def floor_frames():
+def floor_frames(held_boards):
     """Each camera's frame of the floor with the robots in the overlap, at the same instant."""
-    return {name: CameraRenderer(CELL, spec, seed=CELL.sim.seed).render(ROBOTS_IN_OVERLAP, 0.0)
-            for name, spec in CAMERAS.items()}
+    return {name: renderer.floor.render(ROBOTS_IN_OVERLAP, 0.0) for name, (renderer, _, _) in held_boards.items()}
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +141,7 @@ def test_pose_from_a_chessboard_on_the_floor(intrinsics):
     with pytest.raises(CalibrationError, match="fits 2 camera poses"):
         solve_pose_from_floor_chessboard(lens, image, board)
     with pytest.raises(CalibrationError, match="no 8x6 chessboard"):
-        solve_pose_from_floor_chessboard(lens, CameraRenderer(CELL, CAMERAS["cam1"], seed=1).render([], 0.0), board)
+        solve_pose_from_floor_chessboard(lens, np.full_like(image, 128), board)
 
 
 def test_overlap_of_the_default_cameras(calibrations):
@@ -152,6 +176,23 @@ def test_cameras_agree_on_markers_both_see(calibrations, floor_frames):
           + f"; mean {np.mean(list(spread_mm.values())):.2f} mm, max {max(spread_mm.values()):.2f} mm")
     assert set(spread_mm) == {0, 1, 2, 12, 15, 17}
     assert max(spread_mm.values()) < 2.0
+
+
+def test_feature_cross_check_confirms_the_calibrations_and_catches_a_shifted_one(calibrations, floor_frames):
+    cam0, cam1 = calibrations["cam0"], calibrations["cam1"]
+    check = feature_cross_check(cam0, floor_frames["cam0"], cam1, floor_frames["cam1"])
+    print(f"\nSIFT cross-check cam0 -> cam1: {check.matches} matches, residual median {check.residual_median_px:.2f} px, "
+          f"p95 {check.residual_p95_px:.2f} px; cam1's pose from them {check.position_offset_m * 1000:.1f} mm, "
+          f"{math.degrees(check.rotation_offset_rad):.3f} deg from its calibration")
+    assert check.matches >= 30 and check.residual_median_px < 0.3
+    assert check.position_offset_m < 0.01 and math.degrees(check.rotation_offset_rad) < 0.2
+    # cam1's calibration 20 mm off along x: the check sees pixels off and the pose moved.
+    shifted = replace(cam1, tvec=cam1.tvec - cam1.rotation @ np.array([0.02, 0.0, 0.0]))
+    off = feature_cross_check(cam0, floor_frames["cam0"], shifted, floor_frames["cam1"])
+    print(f"with cam1 20 mm off: residual median {off.residual_median_px:.2f} px, pose {off.position_offset_m * 1000:.1f} mm off")
+    assert off.residual_median_px > 3.0 and off.position_offset_m > 0.01
+    with pytest.raises(CalibrationError, match="feature matches"):
+        feature_cross_check(cam0, floor_frames["cam0"], cam1, np.full_like(floor_frames["cam1"], 128))
 
 
 def publish_frames(endpoint: str, frame: CameraFrame, stop: threading.Event) -> None:
@@ -205,7 +246,7 @@ def test_cli_end_to_end(views, floor_frames, tmp_path, capsys, free_tcp_port):
     print(out)
     assert "reprojection error RMS" in out
     assert "cam0 & cam1 at the floor" in out and "cam0 & cam1 at the robot plate" in out
-    assert "consistency over 6 markers" in out
+    assert "consistency over 6 markers" in out and "feature cross-check cam0 -> cam1" in out
 
 
 def test_bad_input_gives_clear_errors(views, floor_frames, tmp_path, capsys):
@@ -252,11 +293,14 @@ def test_bad_input_gives_clear_errors(views, floor_frames, tmp_path, capsys):
     assert "0 known floor markers in view" in capsys.readouterr().err
     assert not (tmp_path / "cam0.json").exists()  # nothing written on failure
     (tmp_path / "bad.toml").write_text("[arena\nlength_m = ")
-    assert calibrate.main(["overlap", str(tmp_path / "lens.json"), str(tmp_path / "lens.json"), "--cell",
+    true_calibration("cam1").save(tmp_path / "cam1.json")
+    assert calibrate.main(["overlap", str(tmp_path / "lens.json"), str(tmp_path / "cam1.json"), "--cell",
                            str(tmp_path / "bad.toml")]) == 1
     assert "not a usable cell file" in capsys.readouterr().err
     assert calibrate.main(["overlap", str(tmp_path / "lens.json")]) == 1
     assert "at least two" in capsys.readouterr().err
+    assert calibrate.main(["overlap", str(tmp_path / "lens.json"), str(tmp_path / "lens.json")]) == 1
+    assert "each camera once" in capsys.readouterr().err
     with pytest.raises(SystemExit) as usage:
         calibrate.main(["intrinsics", str(image_dir), "--out", "x.json", "--squares", "eight"])
     assert usage.value.code == 2

@@ -11,13 +11,15 @@
     floorloop calibrate overlap CAL_FILE CAL_FILE ... [--cell CELL] [--images IMAGE ...]
         the floor region each pair of cameras shares (m^2, % of each footprint) at the floor and at
         the robots' plate height, within the arena; with one simultaneous image per calibration,
-        how far apart the cameras place each marker they both see
+        how far apart the cameras place each marker they both see, and a cross-check of each pair's
+        calibrations on SIFT features of the floor both see
 
 Each prints what it measured. Exit status: 0 done, 1 a calibration failed (the reason on stderr), 2 usage.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -31,7 +33,7 @@ import cv2
 from floorloop.host.calibration import (DEFAULT_SQUARE_M, DEFAULT_SQUARES, CalibrationError, CameraCalibration,
                                         CameraIntrinsics, calibrate_intrinsics, load_views,
                                         solve_pose_from_floor_chessboard, solve_pose_from_floor_markers)
-from floorloop.host.camera_overlap import marker_agreement, pairwise_overlaps
+from floorloop.host.camera_overlap import feature_cross_check, marker_agreement, pairwise_overlaps
 from floorloop.host.camera_source import IMAGE_SUFFIXES, ZenohCameraSource
 from floorloop.host.localization import detect_markers, make_detector
 
@@ -171,6 +173,9 @@ def pose_command(args) -> int:
 
 def overlap_command(args) -> int:
     calibrations = [CameraCalibration.load(path) for path in args.calibrations]
+    names = [c.name for c in calibrations]
+    if len(set(names)) < len(names):
+        raise CalibrationError(f"the calibrations name cameras {names}: each camera once")
     cell = CellGeometry.load(args.cell)
     for height_m, label in ((0.0, "floor"), (cell.plate_height_m, "robot plate")):
         for pair in pairwise_overlaps(calibrations, height_m, cell.arena):
@@ -182,25 +187,39 @@ def overlap_command(args) -> int:
     if args.images:
         if len(args.images) != len(calibrations):
             raise CalibrationError(f"{len(args.images)} images for {len(calibrations)} calibrations: give one each")
-        detector = make_detector(cell.dictionary)
-        detections = {}
+        images = {}
         for calibration, path in zip(calibrations, args.images):
-            image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-            if image is None:
+            images[calibration.name] = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+            if images[calibration.name] is None:
                 raise CalibrationError(f"{path}: not a readable image")
-            detections[calibration.name] = detect_markers(detector, image)
-        agreements = marker_agreement({c.name: c for c in calibrations}, detections,
-                                      lambda i: cell.plate_height_m if i in cell.robot_ids else 0.0)
-        if not agreements:
-            print("no marker seen by two cameras in these images")
-            return 0
-        for agreement in agreements:
-            print(f"  marker {agreement.marker_id}: cameras {sorted(agreement.positions_m)} "
-                  f"{agreement.disagreement_m * 1000:.2f} mm apart")
-        spread_mm = [a.disagreement_m * 1000 for a in agreements]
-        print(f"consistency over {len(agreements)} markers seen by two or more cameras: mean "
-              f"{sum(spread_mm) / len(spread_mm):.2f} mm, max {max(spread_mm):.2f} mm")
+        print_marker_agreement(calibrations, images, cell)
+        for a, b in itertools.combinations(calibrations, 2):
+            try:
+                check = feature_cross_check(a, images[a.name], b, images[b.name])
+            except CalibrationError as error:
+                print(f"feature cross-check: {error}")
+                continue
+            print(f"feature cross-check {a.name} -> {b.name}: {check.matches} SIFT matches on the floor, reprojected "
+                  f"through both calibrations {check.residual_median_px:.2f} px median, {check.residual_p95_px:.2f} "
+                  f"px p95; {b.name}'s pose solved from them is {check.position_offset_m * 1000:.1f} mm and "
+                  f"{math.degrees(check.rotation_offset_rad):.3f} deg from its calibration")
     return 0
+
+
+def print_marker_agreement(calibrations: list[CameraCalibration], images: dict, cell: CellGeometry) -> None:
+    detector = make_detector(cell.dictionary)
+    detections = {name: detect_markers(detector, image) for name, image in images.items()}
+    agreements = marker_agreement({c.name: c for c in calibrations}, detections,
+                                  lambda i: cell.plate_height_m if i in cell.robot_ids else 0.0)
+    if not agreements:
+        print("no marker seen by two cameras in these images")
+        return
+    for agreement in agreements:
+        print(f"  marker {agreement.marker_id}: cameras {sorted(agreement.positions_m)} "
+              f"{agreement.disagreement_m * 1000:.2f} mm apart")
+    spread_mm = [a.disagreement_m * 1000 for a in agreements]
+    print(f"consistency over {len(agreements)} markers seen by two or more cameras: mean "
+          f"{sum(spread_mm) / len(spread_mm):.2f} mm, max {max(spread_mm):.2f} mm")
 
 
 def parser() -> argparse.ArgumentParser:
