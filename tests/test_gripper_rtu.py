@@ -140,6 +140,13 @@ def test_the_manuals_frames_get_the_manuals_answers(line):
     reply = ask(line, bytes.fromhex("091707D0000203E80001020100"), 9)
     assert reply[:3] == bytes.fromhex("091704") and reply[3] & 0x01  # gACT set by the same frame
     assert ask(line, bytes.fromhex("090603E80000"), 8) == bytes.fromhex("090603E80000")  # function 6 echoes
+    assert ask(line, bytes.fromhex("090307D00001"), 7)[:3] == bytes.fromhex("090302")  # status by function 3
+
+
+def test_a_broadcast_is_executed_and_not_answered(gripper, line):
+    line.write(framed(bytes.fromhex("001003E8000306010000000000")))  # slave 0: activate
+    wait_for(lambda: gripper.model.activation != 0, what="broadcast executed")
+    assert ask(line, READ_STATUS, 11)[3] & 0x01  # the next bytes on the line answer this request
 
 
 def test_illegal_functions_addresses_and_counts_get_modbus_exceptions(line):
