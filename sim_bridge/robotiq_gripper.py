@@ -113,6 +113,17 @@ class Robotiq2F85:
             self.fault = fault
             self._in_motion = False
 
+    def power_cycle(self) -> None:
+        """Power lost and back (the UR's tool power toggled): requests cleared, activation lost,
+        the fingers stay where they were."""
+        with self._lock:
+            self.requests = [0] * (2 * REGISTER_COUNT)
+            self.activation = ActivationStatus.RESET
+            self.object_status = ObjectStatus.MOVING
+            self.fault = Fault.NONE
+            self.position_echo = 0
+            self._in_motion = False
+
     @property
     def width_m(self) -> float:
         return count_to_width_m(self.position_count, self.timings.stroke_m)

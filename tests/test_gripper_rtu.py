@@ -99,6 +99,18 @@ def test_a_move_before_activation_is_refused_and_clear_fault_recovers(gripper, d
     assert status.fault_code == 0 and driver.close().width_m == 0
 
 
+def test_after_a_power_cycle_the_driver_sees_the_activation_lost_and_reactivates(gripper, driver):
+    driver.activate()
+    driver.move(0.030)
+    gripper.model.power_cycle()
+    status = driver.status()
+    assert status.activation == Activation.RESET and status.width_m == pytest.approx(0.030, abs=COUNT_M)
+    with pytest.raises(GripperNotActivated):
+        driver.close()
+    driver.activate()
+    assert driver.close().width_m == 0
+
+
 def test_bad_arguments_are_refused_before_anything_is_sent(driver):
     driver.activate()
     for bad in (dict(width_m=0.2), dict(width_m=-0.01), dict(width_m=0.01, speed_m_s=1.0),
