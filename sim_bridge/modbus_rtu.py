@@ -11,6 +11,7 @@ count or length exception 03, one outside the register map exception 02 (from th
 from __future__ import annotations
 
 import asyncio
+import logging
 import select
 import threading
 import time
@@ -153,4 +154,7 @@ class RtuSlave:
             return loop.run_until_complete(request.datastore_update(self.context, self.line.slave_id))
         except (ValueError, IndexError, TypeError):
             return ExceptionResponse(function_code, ExcCodes.ILLEGAL_VALUE)
+        except Exception:  # a fault of ours must not silence the line: a device failure, as 04 says
+            logging.getLogger(__name__).exception("request %s failed", adu.hex())
+            return ExceptionResponse(function_code, ExcCodes.DEVICE_FAILURE)
 
