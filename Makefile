@@ -9,7 +9,7 @@ FUZZ_FLAGS := -std=c++17 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitiz
               -Iprotocol/cpp/include
 PROTOCOL_HEADERS := $(wildcard protocol/cpp/include/floorloop/protocol/*.hpp)
 
-.PHONY: all deps build test test-cpp test-python test-lx106 cross-size fuzz-build fuzz-smoke fuzz demo bench clean
+.PHONY: all deps build test test-cpp test-python test-lx106 cross-size fuzz-build fuzz-smoke fuzz demo scenarios bench clean
 
 all: build
 
@@ -74,6 +74,13 @@ fuzz: build fuzz-build
 
 demo: build
 	$(PY) -m floorloop.tools.cli demo
+
+# The reference experiments in full (30 trials each) and the robustness scenarios, against the emulated
+# cell's ground truth; prints the result table and writes the recording and its plots.
+scenarios: build
+	mkdir -p scenarios-output
+	$(PY) -m floorloop.tools.cli experiments --single 30 --multi 30 --sequential 1 --robustness \
+	  --record scenarios-output/run.jsonl --plot scenarios-output
 
 bench: build
 	$(PY) -m floorloop.tools.cli bench

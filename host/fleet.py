@@ -20,7 +20,7 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 
-from floorloop.protocol.tables import ParamId
+from floorloop.protocol.tables import Fault, ParamId
 
 from .assignment import assign_targets
 from .calibration import CameraCalibration
@@ -34,6 +34,8 @@ from .tracking import DeviceClock, Pose, RobotTrack, TrackGains
 
 TELEMETRY_RATE_HZ = 50.0  # odometry for the tracks between camera frames
 PARKED_ROBOT_HALF_SIZE_M = 0.1  # a robot that is not moving, as an obstacle box for the planner
+# Faults a mission cannot drive through: the robot refuses to move until a person acts.
+BLOCKING_FAULTS = {Fault.ESTOP_LATCHED: "e-stop latched on the robot", Fault.LOW_BATTERY: "low battery"}
 
 
 @dataclass(frozen=True)
@@ -292,6 +294,11 @@ class FleetController:
         if now - mission.started_s > self.settings.mission_timeout_s:
             self._finish(mission, "failed", now, "timeout")
             return None
+        telemetry = self.drivers[mission.robot_id].telemetry
+        for fault, reason in BLOCKING_FAULTS.items():
+            if telemetry is not None and telemetry.fault_flags & fault:
+                self._finish(mission, "failed", now, reason)
+                return None
         if pose is None or track.stale(now):
             return None
         while len(mission.waypoints) > 1 and math.dist(pose[:2], mission.waypoints[0]) < self.settings.waypoint_reached_m:
