@@ -8,6 +8,10 @@ Files (JSON, one per camera, SI units, pixels for image quantities):
 - calibration (CameraCalibration, from `solve_pose_from_floor_markers` or
   `solve_pose_from_floor_chessboard`): the same keys, then rvec and tvec (world -> camera, Rodrigues
   and m) with the reprojection error of the pose solve. A calibration file also loads as intrinsics.
+
+A cell's calibration folder holds <camera>.json (the calibration) and, where only the lens has been
+measured, <camera>.intrinsics.json: `load_calibrations` and `load_intrinsics` read it for the
+cameras of a cell file.
 """
 from __future__ import annotations
 
@@ -81,6 +85,31 @@ class CameraCalibration:
                        np.array(raw["tvec"], np.float64), float(raw.get("reprojection_error_px", "nan")))
         except (OSError, KeyError, TypeError, ValueError, AttributeError) as error:
             raise CalibrationError(f"{path}: not a camera calibration ({error})") from error
+
+
+def load_calibrations(folder: str | Path, cameras) -> dict[str, CameraCalibration]:
+    """Camera name -> its calibration, <folder>/<camera>.json, for every camera named."""
+    folder = Path(folder)
+    missing = [name for name in cameras if not (folder / f"{name}.json").is_file()]
+    if missing:
+        raise CalibrationError(f"{folder}: no calibration for {missing} (floorloop calibrate pose ... --out "
+                               f"{folder / (missing[0] + '.json')})")
+    return {name: CameraCalibration.load(folder / f"{name}.json") for name in cameras}
+
+
+def load_intrinsics(folder: str | Path, cameras) -> dict[str, CameraIntrinsics]:
+    """Camera name -> its lens, from <folder>/<camera>.intrinsics.json or else its calibration file."""
+    folder = Path(folder)
+    found = {}
+    for name in cameras:
+        for path in (folder / f"{name}.intrinsics.json", folder / f"{name}.json"):
+            if path.is_file():
+                found[name] = CameraIntrinsics.load(path)
+                break
+        else:
+            raise CalibrationError(f"{folder}: no intrinsics for camera {name} (floorloop calibrate intrinsics ... "
+                                   f"--out {folder / (name + '.intrinsics.json')})")
+    return found
 
 
 def floor_marker_corners(x_m: float, y_m: float, size_m: float, heading_rad: float = 0.0, z_m: float = 0.0):

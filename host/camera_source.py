@@ -199,7 +199,7 @@ class ImageFolder:
         for frame_id, (path, timestamp_s) in enumerate(zip(self.files, self.timestamps_s)):
             image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             if image is None or image.dtype != np.uint8:
-                self.unreadable.append(path)  # skipped, as a camera's dropped frame
+                self.unreadable.append(path)  # not an 8-bit image: skipped, as a camera's dropped frame
                 continue
             yield CameraFrame(self.camera, frame_id, timestamp_s, grayscale(image), Encoding.RAW_GRAY8)
 
@@ -233,12 +233,18 @@ class ReplaySource(_NewestFrames):
                         return
                 elif self._stop.is_set():
                     return
+                self._count_unreadable()
                 self.put(frame)
         except (CameraSourceError, cv2.error, OSError) as error:
             self.error = error
         finally:
-            self.frames_rejected = sum(len(getattr(r, "unreadable", ())) for r in self._recordings)
+            self._count_unreadable()
             self.finished.set()
+
+    def _count_unreadable(self) -> None:
+        """Files a recording skipped so far count as rejected frames (as a camera's dropped ones)."""
+        with self._lock:
+            self.frames_rejected = sum(len(getattr(r, "unreadable", ())) for r in self._recordings)
 
     def close(self) -> None:
         self._stop.set()

@@ -13,7 +13,8 @@ import pytest
 import zenoh
 
 from floorloop.host.calibration import (CalibrationError, CameraCalibration, CameraIntrinsics, calibrate_intrinsics,
-                                        solve_pose_from_floor_chessboard, solve_pose_from_floor_markers)
+                                        load_calibrations, load_intrinsics, solve_pose_from_floor_chessboard,
+                                        solve_pose_from_floor_markers)
 from floorloop.host.camera_overlap import feature_cross_check, marker_agreement, pairwise_overlaps
 from floorloop.host.localization import detect_markers, make_detector
 from floorloop.protocol.camera_frames import CameraFrame, encode_frame
@@ -208,17 +209,19 @@ def publish_frames(endpoint: str, frame: CameraFrame, stop: threading.Event) -> 
 
 
 def test_cli_end_to_end(views, floor_frames, tmp_path, capsys, free_tcp_port):
-    image_dir = tmp_path / "cam0_views"
+    """The commands write a cell's calibration folder (host/calibration.py), which the loaders read."""
+    image_dir, folder = tmp_path / "cam0_views", tmp_path / "calibration"
     image_dir.mkdir()
+    folder.mkdir()
     for file_name, image in list(views["cam0"].items())[:8]:
         cv2.imwrite(str(image_dir / file_name), image)
     for name, frame in floor_frames.items():
         cv2.imwrite(str(tmp_path / f"{name}_floor.png"), frame)
-    assert calibrate.main(["intrinsics", str(image_dir), "--out", str(tmp_path / "cam0_intrinsics.json")]) == 0
+    assert calibrate.main(["intrinsics", str(image_dir), "--out", str(folder / "cam0.intrinsics.json")]) == 0
     out = capsys.readouterr().out
     print(out)
     assert "found in 8 of 8 images" in out and "reprojection error RMS" in out
-    lens = CameraIntrinsics.load(tmp_path / "cam0_intrinsics.json")
+    lens = CameraIntrinsics.load(folder / "cam0.intrinsics.json")
     assert abs(lens.camera_matrix[0, 0] - 700.0) < 3.0 and len(lens.per_view_errors_px) == 8
     # cam1 shares cam0's lens model here; its pose comes from its own frame, taken over zenoh.
     for name in CAMERAS:
@@ -232,21 +235,28 @@ def test_cli_end_to_end(views, floor_frames, tmp_path, capsys, free_tcp_port):
             frame_args = ["--zenoh", endpoint, "--timeout", "30"]
         try:
             assert calibrate.main(["pose", str(CELL_FILE), "--camera", name, "--intrinsics",
-                                   str(tmp_path / "cam0_intrinsics.json"), *frame_args,
-                                   "--out", str(tmp_path / f"{name}.json")]) == 0
+                                   str(folder / "cam0.intrinsics.json"), *frame_args,
+                                   "--out", str(folder / f"{name}.json")]) == 0
         finally:
             if name == "cam1":
                 stop.set()
                 publisher.join()
-        calibration = CameraCalibration.load(tmp_path / f"{name}.json")
+        calibration = CameraCalibration.load(folder / f"{name}.json")
         assert np.linalg.norm(calibration.position_m - CameraModel(CAMERAS[name]).position_m) < 0.005
-    assert calibrate.main(["overlap", str(tmp_path / "cam0.json"), str(tmp_path / "cam1.json"), "--images",
+    assert calibrate.main(["overlap", str(folder / "cam0.json"), str(folder / "cam1.json"), "--images",
                            str(tmp_path / "cam0_floor.png"), str(tmp_path / "cam1_floor.png")]) == 0
     out = capsys.readouterr().out
     print(out)
     assert "reprojection error RMS" in out
     assert "cam0 & cam1 at the floor" in out and "cam0 & cam1 at the robot plate" in out
     assert "consistency over 6 markers" in out and "feature cross-check cam0 -> cam1" in out
+    assert sorted(load_calibrations(folder, CAMERAS)) == sorted(CAMERAS)
+    lenses = load_intrinsics(folder, CAMERAS)  # cam0's from its intrinsics file, cam1's from its calibration
+    assert lenses["cam0"].per_view_errors_px and not lenses["cam1"].per_view_errors_px
+    with pytest.raises(CalibrationError, match=r"no calibration for \['cam2'\]"):
+        load_calibrations(folder, ["cam0", "cam2"])
+    with pytest.raises(CalibrationError, match="no intrinsics for camera cam2"):
+        load_intrinsics(folder, ["cam2"])
 
 
 def test_bad_input_gives_clear_errors(views, floor_frames, tmp_path, capsys):
