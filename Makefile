@@ -84,6 +84,7 @@ scenarios: build
 
 bench: build
 	$(PY) -m floorloop.tools.cli bench
+	$(PY) -m floorloop.tools.bench_perception
 	$(PY) -m floorloop.sim_bridge.bench
 
 clean:

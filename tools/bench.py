@@ -3,7 +3,8 @@
 Protocol codec: signed frames encoded, decoded and verified (tag and freshness) per second, for the
 Python codec and the C++ codec, against pymavlink doing the same with signed MAVLink 2 frames of a
 similar size (HIL_STATE, 56-byte payload, beside our 50-byte TELEMETRY). Best of 3 runs each.
-The emulated cell's benchmarks are sim_bridge/bench.py (make bench runs both).
+The host's perception is tools/bench_perception.py; the emulated cell's benchmarks are
+sim_bridge/bench.py (make bench runs them all).
 """
 from __future__ import annotations
 

@@ -1,0 +1,72 @@
+"""The host's perception on the emulated cell's camera frames: window searches round the predicted
+robots (host/perception.py, as the fleet controller runs it) against a full-frame ArUco search of
+every frame (the baseline), both measured here on the same frames. Frames come over zenoh from
+`floorloop sim`, as the controller gets them."""
+from __future__ import annotations
+
+import time
+
+from floorloop.host.camera_source import ZenohCameraSource
+from floorloop.host.cell_description import CellDescription, nominal_intrinsics
+from floorloop.host.extrinsics import calibrate_from_floor_targets
+from floorloop.host.localization import detect_markers, make_detector, marker_pose
+from floorloop.host.perception import CameraPerception
+
+from .cell_session import emulated_cell
+
+FRAMES_PER_CAMERA = 60
+
+
+def collect_frames(source: ZenohCameraSource, count: int) -> dict[str, list]:
+    frames: dict[str, list] = {}
+    deadline = time.monotonic() + 60
+    while min((len(v) for v in frames.values()), default=0) < count and time.monotonic() < deadline:
+        for name, frame in source.latest().items():
+            if not frames.get(name) or frames[name][-1].frame_id != frame.frame_id:
+                frames.setdefault(name, []).append(frame)
+        time.sleep(0.005)
+    return frames
+
+
+def main(argv: list[str] | None = None) -> int:
+    with emulated_cell() as (sim, cell_file):
+        cell = CellDescription.load(cell_file)
+        source = ZenohCameraSource(sim.session, f"floorloop/{cell.name}/camera/*/frame")
+        try:
+            calibrations = calibrate_from_floor_targets(
+                cell, source, {c["name"]: nominal_intrinsics(c) for c in cell.cameras})
+            frames = collect_frames(source, FRAMES_PER_CAMERA)
+        finally:
+            source.close()
+    robot_ids = frozenset(cell.robots)
+    total = sum(len(v) for v in frames.values())
+    detector = make_detector(cell.dictionary)
+    start = time.perf_counter()
+    for name, sequence in frames.items():
+        for frame in sequence:
+            for robot_id, corners in detect_markers(detector, frame.image).items():
+                if robot_id in robot_ids:
+                    marker_pose(calibrations[name], robot_id, corners, cell.plate_height_m)
+    full_frame_s = time.perf_counter() - start
+    start = time.perf_counter()
+    seen = 0
+    for name, sequence in frames.items():
+        perception = CameraPerception(calibrations[name], robot_ids, cell.plate_height_m, cell.dictionary)
+        predicted: dict[int, tuple[float, float]] = {}
+        for frame in sequence:
+            found = perception.robot_poses(frame, predicted)
+            predicted.update({i: (p.x_m, p.y_m) for i, p in found.items()})
+            seen += len(found)
+    windowed_s = time.perf_counter() - start
+    baseline, ours = total / full_frame_s, total / windowed_s
+    rate = sum(c["rate_hz"] for c in cell.cameras)
+    print(f"perception: {total} frames of {len(frames)} cameras ({cell.cameras[0]['width_px']}x"
+          f"{cell.cameras[0]['height_px']}), {seen} robot poses; frames per second on one core")
+    print(f"  {'full-frame search (baseline)':30s} {baseline:8.1f} /s   1.00x   {rate / baseline:6.1%} of a core "
+          f"for every camera at its rate ({rate:.0f} frames/s)")
+    print(f"  {'window search (floorloop)':30s} {ours:8.1f} /s   {ours / baseline:.2f}x   {rate / ours:6.1%} of a core")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
