@@ -1,0 +1,486 @@
+"""The UR5e arm: kinematics (DH forward, analytic inverse) and the motion generator the controller steps.
+
+Poses are UR poses [x, y, z, rx, ry, rz] (m, rotation vector in rad) in the arm base frame, as
+URScript and RTDE report them. Everything is deterministic: only `UrArm.step(dt_s)` advances time.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# UR5e DH parameters (UR "Parameters for calculations of kinematics and dynamics").
+DH_D = np.array([0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996])
+DH_A = np.array([0.0, -0.425, -0.3922, 0.0, 0.0, 0.0])
+DH_ALPHA = np.array([math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0])
+
+JOINT_POSITION_LIMIT_RAD = 2 * math.pi     # every UR5e joint turns +-360 degrees
+JOINT_SPEED_LIMIT_RAD_S = math.pi          # 180 deg/s on every UR5e joint
+JOINT_ACCELERATION_LIMIT_RAD_S2 = 40.0     # the largest joint acceleration URScript accepts
+TOOL_SPEED_LIMIT_M_S = 3.0                 # URScript's movel/speedl upper bound
+TOOL_ACCELERATION_LIMIT_M_S2 = 150.0
+TOOL_ROTATION_SPEED_RAD_S = math.pi        # orientation part of linear moves
+TOOL_ROTATION_ACCELERATION_RAD_S2 = 10 * math.pi
+
+
+class UnreachableError(ValueError):
+    """A pose the arm cannot reach (outside the workspace or no solution within the joint limits)."""
+
+
+class MotionFault(RuntimeError):
+    """The motion would break a limit; the controller answers with a protective stop."""
+
+
+# ---------------------------------------------------------------------------------------------------
+# Rotations and poses
+
+def rotvec_to_matrix(rotvec) -> np.ndarray:
+    r = np.asarray(rotvec, dtype=float)
+    angle = float(np.linalg.norm(r))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = r / angle
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
+
+
+def matrix_to_rotvec(rot: np.ndarray) -> np.ndarray:
+    cos_angle = max(-1.0, min(1.0, (np.trace(rot) - 1) / 2))
+    angle = math.acos(cos_angle)
+    if angle < 1e-9:
+        return np.zeros(3)
+    if math.pi - angle < 1e-6:
+        # Near 180 degrees the antisymmetric part vanishes; take the axis from the symmetric part.
+        axis_outer = (rot + np.eye(3)) / 2
+        column = int(np.argmax(np.diag(axis_outer)))
+        axis = axis_outer[:, column] / math.sqrt(axis_outer[column, column])
+        return axis * angle
+    axis = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]]) / (2 * math.sin(angle))
+    return axis * angle
+
+
+def pose_to_matrix(pose) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = rotvec_to_matrix(pose[3:6])
+    t[:3, 3] = pose[:3]
+    return t
+
+
+def matrix_to_pose(t: np.ndarray) -> np.ndarray:
+    return np.concatenate([t[:3, 3], matrix_to_rotvec(t[:3, :3])])
+
+
+def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct],
+                     [st, ct * ca, -ct * sa, a * st],
+                     [0.0, sa, ca, d],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
+# ---------------------------------------------------------------------------------------------------
+# Kinematics
+
+def joint_frames(q) -> list[np.ndarray]:
+    """Base-to-frame transforms of frames 0..6 (frame 6 is the tool flange)."""
+    frames = [np.eye(4)]
+    for i in range(6):
+        frames.append(frames[-1] @ dh_transform(q[i], DH_D[i], DH_A[i], DH_ALPHA[i]))
+    return frames
+
+
+def flange_matrix(q) -> np.ndarray:
+    return joint_frames(q)[-1]
+
+
+def forward_kinematics(q, tcp_offset=(0, 0, 0, 0, 0, 0)) -> np.ndarray:
+    """TCP pose in the base frame for joints q and the TCP offset from the flange."""
+    return matrix_to_pose(flange_matrix(q) @ pose_to_matrix(tcp_offset))
+
+
+def jacobian(q, tcp_offset=(0, 0, 0, 0, 0, 0)) -> np.ndarray:
+    """Geometric Jacobian (6x6): joint speeds to TCP linear and angular velocity in the base frame."""
+    frames = joint_frames(q)
+    tcp = frames[-1] @ pose_to_matrix(tcp_offset)
+    jac = np.zeros((6, 6))
+    for i in range(6):
+        z_axis, origin = frames[i][:3, 2], frames[i][:3, 3]
+        jac[:3, i] = np.cross(z_axis, tcp[:3, 3] - origin)
+        jac[3:, i] = z_axis
+    return jac
+
+
+def _wrap(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+def inverse_kinematics_all(pose, tcp_offset=(0, 0, 0, 0, 0, 0), q6_if_singular: float = 0.0) -> list[np.ndarray]:
+    """Every analytic solution (up to 8: shoulder x wrist x elbow), each joint in (-pi, pi]."""
+    flange = pose_to_matrix(pose) @ np.linalg.inv(pose_to_matrix(tcp_offset))
+    d1, d4, d5, d6 = DH_D[0], DH_D[3], DH_D[4], DH_D[5]
+    a2, a3 = DH_A[1], DH_A[2]
+    wrist_center = flange[:3, 3] - d6 * flange[:3, 2]
+    radius = math.hypot(wrist_center[0], wrist_center[1])
+    if radius < d4:
+        return []
+    psi = math.atan2(wrist_center[1], wrist_center[0])
+    # The wrist centre lies d4 along joint 2's axis (sin q1, -cos q1, 0) from the base axis.
+    shoulder_angles = [psi + math.asin(d4 / radius), psi + math.pi - math.asin(d4 / radius)]
+    solutions = []
+    for q1 in shoulder_angles:
+        t16 = np.linalg.inv(dh_transform(q1, d1, 0.0, DH_ALPHA[0])) @ flange
+        rot = t16[:3, :3]
+        # In frame 1 the wrist rotation is Rz(q2+q3+q4) Ry(-q5) Rz(q6): ZYZ Euler angles.
+        cos_q5 = max(-1.0, min(1.0, rot[2, 2]))
+        for q5 in (math.acos(cos_q5), -math.acos(cos_q5)):
+            sin_b = -math.sin(q5)
+            if abs(sin_b) > 1e-9:
+                q6 = math.atan2(rot[2, 1] / sin_b, -rot[2, 0] / sin_b)
+                q234 = math.atan2(rot[1, 2] / sin_b, rot[0, 2] / sin_b)
+            elif cos_q5 > 0:
+                q6 = q6_if_singular
+                q234 = math.atan2(rot[1, 0], rot[0, 0]) - q6
+            else:
+                q6 = q6_if_singular
+                q234 = math.atan2(-rot[0, 1], rot[1, 1]) + q6
+            t14 = t16 @ np.linalg.inv(dh_transform(q5, d5, 0.0, DH_ALPHA[4]) @ dh_transform(q6, d6, 0.0, 0.0))
+            x, y = t14[0, 3], t14[1, 3]
+            cos_q3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2 * a2 * a3)
+            if abs(cos_q3) > 1 + 1e-9:
+                continue
+            cos_q3 = max(-1.0, min(1.0, cos_q3))
+            for q3 in (math.acos(cos_q3), -math.acos(cos_q3)):
+                q2 = math.atan2(y, x) - math.atan2(a3 * math.sin(q3), a2 + a3 * math.cos(q3))
+                q4 = q234 - q2 - q3
+                solutions.append(np.array([_wrap(v) for v in (q1, q2, q3, q4, q5, q6)]))
+    return solutions
+
+
+def _nearest_equivalent(angle: float, near: float) -> float:
+    """The 2*pi-equivalent of angle closest to near that stays within the joint range."""
+    candidate = near + _wrap(angle - near)
+    if candidate > JOINT_POSITION_LIMIT_RAD:
+        candidate -= 2 * math.pi
+    elif candidate < -JOINT_POSITION_LIMIT_RAD:
+        candidate += 2 * math.pi
+    return candidate
+
+
+def inverse_kinematics(pose, q_near, tcp_offset=(0, 0, 0, 0, 0, 0)) -> np.ndarray:
+    """The solution nearest q_near (joint-space distance), each joint unwrapped towards q_near."""
+    q_near = np.asarray(q_near, dtype=float)
+    candidates = [np.array([_nearest_equivalent(a, n) for a, n in zip(solution, q_near)])
+                  for solution in inverse_kinematics_all(pose, tcp_offset, q6_if_singular=float(q_near[5]))]
+    if not candidates:
+        raise UnreachableError(f"pose {np.round(np.asarray(pose, dtype=float), 4).tolist()} is out of reach")
+    return min(candidates, key=lambda q: float(np.sum((q - q_near) ** 2)))
+
+
+def check_joint_positions(q) -> None:
+    if np.any(np.abs(q) > JOINT_POSITION_LIMIT_RAD + 1e-9):
+        raise MotionFault(f"joint position limit: {np.round(np.asarray(q), 4).tolist()}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Motion profiles
+
+@dataclass(frozen=True)
+class Trapezoid:
+    """Scalar trapezoidal (or triangular) profile over a distance with speed and acceleration limits."""
+    distance: float
+    speed: float
+    acceleration: float
+
+    @property
+    def peak_speed(self) -> float:
+        return min(self.speed, math.sqrt(self.distance * self.acceleration))
+
+    @property
+    def ramp_time(self) -> float:
+        return self.peak_speed / self.acceleration
+
+    @property
+    def duration(self) -> float:
+        if self.distance <= 0:
+            return 0.0
+        cruise = (self.distance - self.peak_speed * self.ramp_time) / self.peak_speed
+        return 2 * self.ramp_time + cruise
+
+    def at(self, t: float) -> tuple[float, float]:
+        """Travelled distance and speed at time t."""
+        if self.distance <= 0:
+            return 0.0, 0.0
+        v, ramp, total = self.peak_speed, self.ramp_time, self.duration
+        if t <= 0:
+            return 0.0, 0.0
+        if t >= total:
+            return self.distance, 0.0
+        if t < ramp:
+            return 0.5 * self.acceleration * t * t, self.acceleration * t
+        if t <= total - ramp:
+            return 0.5 * v * ramp + v * (t - ramp), v
+        left = total - t
+        return self.distance - 0.5 * self.acceleration * left * left, self.acceleration * left
+
+
+class Motion:
+    """One motion the arm executes. step() returns the new joint positions and speeds."""
+    done = False
+    steady_when_done = True
+
+    def step(self, q: np.ndarray, qd: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
+class JointMove(Motion):
+    """moveJ: all joints start and stop together; the joint with the longest travel runs at speed/accel."""
+
+    def __init__(self, q_start, q_target, speed: float, acceleration: float):
+        self.q_start = np.asarray(q_start, dtype=float)
+        self.q_target = np.asarray(q_target, dtype=float)
+        check_joint_positions(self.q_target)
+        delta = self.q_target - self.q_start
+        self.direction = delta
+        self.profile = Trapezoid(1.0 if np.any(delta) else 0.0,
+                                 min(speed, JOINT_SPEED_LIMIT_RAD_S) / max(float(np.max(np.abs(delta))), 1e-12),
+                                 min(acceleration, JOINT_ACCELERATION_LIMIT_RAD_S2) / max(float(np.max(np.abs(delta))), 1e-12))
+        self.t = 0.0
+
+    @property
+    def duration(self) -> float:
+        return self.profile.duration
+
+    def step(self, q, qd, dt):
+        self.t += dt
+        s, s_dot = self.profile.at(self.t)
+        self.done = self.t >= self.profile.duration
+        return self.q_start + s * self.direction, s_dot * self.direction
+
+
+class LinearMove(Motion):
+    """moveL: the TCP travels the straight line (orientation by slerp) at the tool speed/acceleration."""
+
+    def __init__(self, q_start, pose_target, speed: float, acceleration: float, tcp_offset):
+        self.tcp_offset = np.asarray(tcp_offset, dtype=float)
+        start = pose_to_matrix(forward_kinematics(q_start, self.tcp_offset))
+        self.start_pos, self.start_rot = start[:3, 3], start[:3, :3]
+        target = pose_to_matrix(pose_target)
+        self.delta_pos = target[:3, 3] - self.start_pos
+        self.delta_rotvec = matrix_to_rotvec(target[:3, :3] @ self.start_rot.T)
+        length = float(np.linalg.norm(self.delta_pos))
+        angle = float(np.linalg.norm(self.delta_rotvec))
+        # One path parameter s in [0, 1]; the slower of translation and rotation sets its limits.
+        speed_s = min(min(speed, TOOL_SPEED_LIMIT_M_S) / max(length, 1e-12), TOOL_ROTATION_SPEED_RAD_S / max(angle, 1e-12))
+        accel_s = min(min(acceleration, TOOL_ACCELERATION_LIMIT_M_S2) / max(length, 1e-12),
+                      TOOL_ROTATION_ACCELERATION_RAD_S2 / max(angle, 1e-12))
+        self.profile = Trapezoid(1.0 if length > 1e-9 or angle > 1e-9 else 0.0, speed_s, accel_s)
+        # Check the goal is reachable before moving, as the controller plans the move first.
+        self.q_goal = inverse_kinematics(pose_target, q_start, self.tcp_offset)
+        self.t = 0.0
+
+    def pose_at(self, s: float) -> np.ndarray:
+        t = np.eye(4)
+        t[:3, 3] = self.start_pos + s * self.delta_pos
+        t[:3, :3] = rotvec_to_matrix(s * self.delta_rotvec) @ self.start_rot
+        return matrix_to_pose(t)
+
+    def step(self, q, qd, dt):
+        self.t += dt
+        s, _ = self.profile.at(self.t)
+        self.done = self.t >= self.profile.duration
+        q_new = inverse_kinematics(self.pose_at(s), q, self.tcp_offset) if not self.done else self.q_goal
+        return q_new, limit_joint_speed(q, q_new, dt)
+
+
+class SpeedJ(Motion):
+    """speedJ: joint speeds ramp to the target at the acceleration and hold until stopped."""
+    steady_when_done = False
+
+    def __init__(self, qd_target, acceleration: float):
+        self.qd_target = np.clip(np.asarray(qd_target, dtype=float), -JOINT_SPEED_LIMIT_RAD_S, JOINT_SPEED_LIMIT_RAD_S)
+        self.acceleration = min(acceleration, JOINT_ACCELERATION_LIMIT_RAD_S2)
+
+    def step(self, q, qd, dt):
+        qd_new = qd + np.clip(self.qd_target - qd, -self.acceleration * dt, self.acceleration * dt)
+        return q + qd_new * dt, qd_new
+
+
+class SpeedL(Motion):
+    """speedL: the TCP twist (base frame) ramps to the target at the tool acceleration and holds."""
+    steady_when_done = False
+
+    def __init__(self, twist_target, acceleration: float, tcp_offset, twist_now=None):
+        self.twist_target = np.asarray(twist_target, dtype=float)
+        self.acceleration = min(acceleration, TOOL_ACCELERATION_LIMIT_M_S2)
+        self.tcp_offset = np.asarray(tcp_offset, dtype=float)
+        self.twist = np.zeros(6) if twist_now is None else np.asarray(twist_now, dtype=float)
+
+    def step(self, q, qd, dt):
+        self.twist = self.twist + np.clip(self.twist_target - self.twist, -self.acceleration * dt, self.acceleration * dt)
+        qd_new = np.linalg.lstsq(jacobian(q, self.tcp_offset), self.twist, rcond=None)[0]
+        if np.any(np.abs(qd_new) > JOINT_SPEED_LIMIT_RAD_S * 1.0001):
+            raise MotionFault("joint speed limit (singularity) during speedL")
+        return q + qd_new * dt, qd_new
+
+
+class Servo(Motion):
+    """servoJ/servoL: track the latest joint target, reaching it within `time` and the joint speed limit."""
+    steady_when_done = False
+
+    def __init__(self, q_target, time_s: float):
+        self.retarget(q_target, time_s)
+
+    def retarget(self, q_target, time_s: float) -> None:
+        self.q_target = np.asarray(q_target, dtype=float)
+        check_joint_positions(self.q_target)
+        self.time_s = max(time_s, 0.002)
+
+    def step(self, q, qd, dt):
+        qd_new = np.clip((self.q_target - q) / max(self.time_s, dt), -JOINT_SPEED_LIMIT_RAD_S, JOINT_SPEED_LIMIT_RAD_S)
+        step = qd_new * dt
+        overshoot = np.abs(step) > np.abs(self.q_target - q)
+        q_new = np.where(overshoot, self.q_target, q + step)
+        return q_new, (q_new - q) / dt
+
+
+class Stop(Motion):
+    """stopJ/stopL/speedStop/servoStop: the current joint velocity scales down to zero in a straight line."""
+
+    def __init__(self, qd_start, duration_s: float):
+        self.qd_start = np.asarray(qd_start, dtype=float)
+        self.duration_s = duration_s
+        self.t = 0.0
+
+    def step(self, q, qd, dt):
+        self.t += dt
+        if self.t >= self.duration_s:
+            self.done = True
+            return q, np.zeros(6)
+        qd_new = self.qd_start * (1 - self.t / self.duration_s)
+        return q + qd_new * dt, qd_new
+
+
+def limit_joint_speed(q_old, q_new, dt) -> np.ndarray:
+    qd = (q_new - q_old) / dt
+    if np.any(np.abs(qd) > JOINT_SPEED_LIMIT_RAD_S * 1.05):
+        raise MotionFault("joint speed limit (singularity) during linear move")
+    return qd
+
+
+# ---------------------------------------------------------------------------------------------------
+# The arm
+
+@dataclass
+class UrArm:
+    """Joint state, the TCP offset and a queue of motions. step(dt_s) advances it."""
+    q: np.ndarray = field(default_factory=lambda: np.array([0.0, -math.pi / 2, 0.0, -math.pi / 2, 0.0, 0.0]))
+    tcp_offset: np.ndarray = field(default_factory=lambda: np.zeros(6))
+
+    def __post_init__(self):
+        self.q = np.asarray(self.q, dtype=float).copy()
+        self.qd = np.zeros(6)
+        self.qdd = np.zeros(6)
+        self.tcp_speed = np.zeros(6)
+        self.motion: Motion | None = None
+        self.queue: list[Motion | callable] = []
+
+    # -- state
+    def tcp_pose(self) -> np.ndarray:
+        return forward_kinematics(self.q, self.tcp_offset)
+
+    def flange_pose(self) -> np.ndarray:
+        return forward_kinematics(self.q)
+
+    @property
+    def moving(self) -> bool:
+        return self.motion is not None or bool(self.queue)
+
+    def is_steady(self) -> bool:
+        return not self.moving and float(np.max(np.abs(self.qd))) < 1e-6
+
+    # -- commands
+    def move_joints(self, q_target, speed: float, acceleration: float) -> None:
+        self.start(JointMove(self.q, q_target, speed, acceleration))
+
+    def move_linear(self, pose_target, speed: float, acceleration: float) -> None:
+        self.start(LinearMove(self.q, pose_target, speed, acceleration, self.tcp_offset))
+
+    def move_path(self, segments: list) -> None:
+        """Consecutive moves; each segment is a callable that builds its Motion from the joints it starts at."""
+        self.motion = None
+        self.queue = list(segments)
+
+    def speed_joints(self, qd_target, acceleration: float) -> None:
+        if isinstance(self.motion, SpeedJ):
+            self.motion.qd_target = np.asarray(qd_target, dtype=float)
+            self.motion.acceleration = min(acceleration, JOINT_ACCELERATION_LIMIT_RAD_S2)
+        else:
+            self.start(SpeedJ(qd_target, acceleration))
+
+    def speed_linear(self, twist_target, acceleration: float) -> None:
+        if isinstance(self.motion, SpeedL):
+            self.motion.twist_target = np.asarray(twist_target, dtype=float)
+            self.motion.acceleration = min(acceleration, TOOL_ACCELERATION_LIMIT_M_S2)
+        else:
+            self.start(SpeedL(twist_target, acceleration, self.tcp_offset, twist_now=jacobian(self.q, self.tcp_offset) @ self.qd))
+
+    def servo_joints(self, q_target, time_s: float) -> None:
+        if isinstance(self.motion, Servo):
+            self.motion.retarget(q_target, time_s)
+        else:
+            self.start(Servo(q_target, time_s))
+
+    def servo_linear(self, pose_target, time_s: float) -> None:
+        self.servo_joints(inverse_kinematics(pose_target, self.q, self.tcp_offset), time_s)
+
+    def stop_joints(self, deceleration: float) -> None:
+        """Decelerate so that the fastest joint stops at `deceleration` rad/s^2."""
+        peak = float(np.max(np.abs(self.qd)))
+        self.start(Stop(self.qd, peak / max(min(deceleration, JOINT_ACCELERATION_LIMIT_RAD_S2), 1e-6)))
+
+    def stop_linear(self, deceleration: float) -> None:
+        """Decelerate so that the TCP stops at `deceleration` m/s^2 along its current direction."""
+        tool_speed = float(np.linalg.norm(self.tcp_speed[:3]))
+        self.start(Stop(self.qd, tool_speed / max(min(deceleration, TOOL_ACCELERATION_LIMIT_M_S2), 1e-6)))
+
+    def halt(self) -> None:
+        """Stop at once (protective stop, e-stop): brakes, no ramp."""
+        self.motion, self.queue = None, []
+        self.qd = np.zeros(6)
+        self.qdd = np.zeros(6)
+        self.tcp_speed = np.zeros(6)
+
+    def start(self, motion: Motion) -> None:
+        self.queue = []
+        self.motion = motion
+
+    # -- time
+    def step(self, dt_s: float) -> None:
+        """Advance dt_s seconds. Raises MotionFault (the arm is halted first) when a limit is broken."""
+        if self.motion is None and self.queue:
+            self.motion = self._next_queued()
+        if self.motion is None:
+            self.qdd = -self.qd / dt_s
+            self.qd = np.zeros(6)
+            self.tcp_speed = np.zeros(6)
+            return
+        try:
+            q_new, qd_new = self.motion.step(self.q, self.qd, dt_s)
+            check_joint_positions(q_new)
+        except (MotionFault, UnreachableError) as fault:
+            self.halt()
+            raise MotionFault(str(fault)) from fault
+        self.qdd = (qd_new - self.qd) / dt_s
+        self.q, self.qd = q_new, qd_new
+        self.tcp_speed = jacobian(self.q, self.tcp_offset) @ self.qd
+        if self.motion.done:
+            self.motion = self._next_queued() if self.queue else None
+
+    def _next_queued(self) -> Motion | None:
+        build = self.queue.pop(0)
+        try:
+            return build(self.q)
+        except (MotionFault, UnreachableError) as fault:
+            self.halt()
+            raise MotionFault(str(fault)) from fault

@@ -1,0 +1,111 @@
+"""The emulated UR5e: the controller at 500 Hz and its RTDE, dashboard and script servers, in one object.
+
+    emulator = UrEmulator(UrConfig(host="127.0.0.1", rtde_port=30004))
+    emulator.start()        # the ports are bound in the constructor; start() begins serving
+    emulator.endpoints()    # {"rtde": ("127.0.0.1", 30004), "dashboard": ..., "script_30003": ...}
+    emulator.stop()
+"""
+from __future__ import annotations
+
+from floorloop.sim_bridge.ur_controller import UrConfig, UrController
+from floorloop.sim_bridge.ur_servers import DashboardServer, RtdeServer, ScriptServer
+
+__all__ = ["UrConfig", "UrEmulator"]
+
+
+class UrEmulator:
+    """A UR5e controller that the real ur_rtde client accepts. Port 0 in the config picks a free port."""
+
+    def __init__(self, config: UrConfig | None = None):
+        self.config = config or UrConfig()
+        self.controller = UrController(self.config)
+        self.rtde = RtdeServer(self.controller, self.config.host, self.config.rtde_port)
+        self.dashboard = DashboardServer(self.controller, self.config.host, self.config.dashboard_port)
+        self.scripts = [ScriptServer(self.controller, self.config.host, port) for port in self.config.script_ports]
+        self._servers = [self.rtde.tcp, self.dashboard.tcp] + [s.tcp for s in self.scripts]
+        self.running = False
+
+    def start(self) -> None:
+        self.controller.start()
+        for server in self._servers:
+            server.start()
+        self.running = True
+
+    def stop(self) -> None:
+        for server in self._servers:
+            server.close()
+        self.controller.stop()
+        self.running = False
+
+    def __enter__(self) -> "UrEmulator":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def endpoints(self) -> dict[str, tuple[str, int]]:
+        found = {"rtde": self.rtde.tcp.address, "dashboard": self.dashboard.tcp.address}
+        for configured, server in zip(self.config.script_ports, self.scripts):
+            found[f"script_{configured}"] = server.tcp.address
+        return found
+
+    # -- hooks for the world
+    def tcp_pose(self):
+        """TCP pose [x, y, z, rx, ry, rz] in the arm base frame."""
+        return self.controller.tcp_pose()
+
+    def tcp_pose_in_world(self, base_x_m: float, base_y_m: float, base_heading_rad: float):
+        return self.controller.tcp_pose_in_world(base_x_m, base_y_m, base_heading_rad)
+
+    def protective_stop(self, reason: str) -> None:
+        self.controller.protective_stop(reason)
+
+    def emergency_stop(self, active: bool) -> None:
+        self.controller.emergency_stop(active)
+
+    def add_tool_output_observer(self, observer) -> None:
+        """observer(index, value) is called (outside the controller lock) when tool digital output 0/1 changes."""
+        self.controller.tool_output_observers.append(observer)
+
+    def set_tool_digital_input(self, index: int, value: bool) -> None:
+        self.controller.set_tool_digital_input(index, value)
+
+    def state_dict(self) -> dict:
+        return {**self.controller.state_dict(),
+                "endpoints": {name: f"{host}:{port}" for name, (host, port) in self.endpoints().items()},
+                "mount": {
+                    "x_m": self.config.mount_x_m, "y_m": self.config.mount_y_m, "z_m": self.config.mount_z_m,
+                    "yaw_rad": self.config.mount_yaw_rad}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs one emulated UR5e until interrupted (ur_rtde holds the GIL while it blocks, so its
+    clients must live in another process than the emulator)."""
+    import argparse
+    import json
+    import signal
+    import threading
+
+    parser = argparse.ArgumentParser(prog="python -m floorloop.sim_bridge.ur_emulator", description=main.__doc__)
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--rtde-port", type=int, default=30004)
+    parser.add_argument("--dashboard-port", type=int, default=29999)
+    parser.add_argument("--powered-on", action="store_true", help="start RUNNING with the brakes released")
+    parser.add_argument("--unlock-delay", type=float, default=5.0, help="protective-stop unlock delay (s)")
+    args = parser.parse_args(argv)
+    config = UrConfig(host=args.host, rtde_port=args.rtde_port, dashboard_port=args.dashboard_port,
+                      powered_on=args.powered_on, protective_stop_unlock_delay_s=args.unlock_delay)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    with UrEmulator(config) as emulator:
+        print(json.dumps({name: f"{host}:{port}" for name, (host, port) in emulator.endpoints().items()}), flush=True)
+        try:
+            done.wait()
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
