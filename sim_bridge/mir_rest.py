@@ -535,7 +535,7 @@ class MirRestApi:
 
     def post_queue(self, m, body, query) -> tuple[int, dict]:
         body = _object(body)
-        entry = self.engine.enqueue(body.get("mission_id"), body.get("parameters", []), body.get("priority", 0),
+        entry = self.engine.enqueue(body.get("mission_id"), body.get("parameters") or [], body.get("priority", 0),
                                     body.get("message", ""), body.get("description", ""), body.get("fleet_schedule_guid", ""))
         return 201, self._entry(entry)
 
@@ -685,6 +685,8 @@ class _Handler(BaseHTTPRequestHandler):
             raise ApiError(400, "argument_error", "The body is shorter than its Content-Length")
         if not raw.strip():
             return None
+        if "json" not in self.headers.get("Content-Type", ""):
+            raise ApiError(400, "argument_error", "Missing content type application/json on the header")
         try:
             return json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
         except (UnicodeDecodeError, ValueError, RecursionError):
@@ -701,7 +703,9 @@ class _Handler(BaseHTTPRequestHandler):
             self._send(404, "<html><body><h1>404 Not Found</h1></body></html>", "text/html")
             return
         try:
-            body = self._read_body() if method in ("POST", "PUT") else None
+            body = self._read_body()  # read whatever the method, so a keep-alive stream stays in step
+            if method not in ("POST", "PUT"):
+                body = None
             if self.booting():
                 raise ApiError(503, "service_unavailable", "The robot is starting up; the REST API is not available yet")
             if not self.api.authorized(self.headers.get("Authorization")):
@@ -753,7 +757,8 @@ class MirRestServer:
         return self.httpd.server_address[:2]
 
     def start(self) -> None:
-        self._thread = threading.Thread(target=self.httpd.serve_forever, name="mir-rest", daemon=True)
+        # a short poll interval: shutdown() waits for it
+        self._thread = threading.Thread(target=self.httpd.serve_forever, args=(0.05,), name="mir-rest", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:

@@ -181,17 +181,18 @@ def test_fleet_adapter_startup_then_navigate_to_a_coordinate(mir):
                            {"id": "Orientation", "value": target[2], "label": f"{target[2]:.3f}"}]}
     status, entry = call("POST", "mission_queue", body)
     assert status == 201 and entry["state"] == "Pending" and has_spec_fields(entry, "GetMission_queue")
-    seen = [entry["state"]]
+    seen, executing_seen = [entry["state"]], []
 
     def finished():
         robot, e = rmf_tick(call, entry["id"])
         if e["state"] != seen[-1]:
             seen.append(e["state"])
-        if e["state"] == "Executing":
-            assert robot["mission_queue_id"] == entry["id"] and robot["state_id"] == 5
+        if robot["state_id"] == 5:  # one status snapshot: executing means this entry
+            assert robot["mission_queue_id"] == entry["id"] and robot["mission_queue_url"] == f"/v2.0.0/mission_queue/{entry['id']}"
+            executing_seen.append(True)
         return robot["mission_queue_id"] != entry["id"] and e["state"] in ("Done", "Aborted") and e
     done = wait_until(finished)
-    assert seen == ["Pending", "Executing", "Done"] and done["finished"] is not None
+    assert seen == ["Pending", "Executing", "Done"] and executing_seen and done["finished"] is not None
     pose = mir.pose()
     error_m = math.hypot(pose.x_m - target[0], pose.y_m - target[1])
     heading_error_deg = abs(math.degrees(math.remainder(pose.heading_rad - math.radians(target[2]), 2 * math.pi)))
@@ -428,8 +429,9 @@ def test_modbus_status_plc_registers_commands_and_mission_coils(mir):
         assert status_code == 201
         assert call("POST", "modbus/missions", {"coil_id": 1001, "mission_id": missions["rmf_move"], "name": "again"})[0] == 409
         plc.trigger_mission(1001)
-        assert plc.status().missions_pending == 1
-        wait_until(lambda: call("GET", "mission_queue")[1][-1]["state"] == "Done")
+        queued = call("GET", "mission_queue")[1]
+        assert len(queued) == 1 and call("GET", f"mission_queue/{queued[0]['id']}")[1]["mission_id"] == missions["rmf_move"]
+        wait_until(lambda: call("GET", f"mission_queue/{queued[0]['id']}")[1]["state"] == "Done")
         assert math.hypot(mir.pose().x_m - 3.0, mir.pose().y_m - 6.0) < 0.1
         assert plc.status().missions_pending == 0
 
@@ -525,8 +527,16 @@ def test_garbage_huge_bodies_and_slow_clients_do_not_stop_the_http_server(mir):
         s.sendall(short)
         s.shutdown(socket.SHUT_WR)  # the body ends early
         assert s.recv(65536).startswith(b"HTTP/1.1 400")
-    for _ in range(50):  # a flood of requests on one keep-alive connection
-        assert call("GET", "status")[0] == 200
+    form = call("PUT", "status", b"state_id=3", headers={"Authorization": TOKEN, "Content-Type": "application/x-www-form-urlencoded"})
+    assert form == (400, {"error_code": "argument_error", "error_human": "Missing content type application/json on the header"})
+    keep_alive = http.client.HTTPConnection(*mir.rest.address, timeout=10)
+    for i in range(50):  # a flood on one keep-alive connection, some with bodies the method ignores
+        keep_alive.request("DELETE" if i % 5 == 0 else "GET", "/api/v2.0.0/status", body=b'{"junk": 1}' if i % 2 else None,
+                           headers=RMF_HEADERS)
+        response = keep_alive.getresponse()
+        response.read()
+        assert response.status == (405 if i % 5 == 0 else 200)
+    keep_alive.close()
     assert call("GET", "status")[1]["state_text"] == "Ready"
     slow.close()
 
