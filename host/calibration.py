@@ -282,10 +282,9 @@ def floor_chessboard_corners(x_m: float, y_m: float, yaw_rad: float, squares: tu
                              square_m: float = DEFAULT_SQUARE_M) -> np.ndarray:
     """The inner corners of a chessboard lying on the floor, centred at (x_m, y_m) with its long side
     along yaw_rad: row-major, the squares[0] - 1 along yaw first (as OpenCV orders a board it finds)."""
-    along, across = squares[0] - 1, squares[1] - 1
-    b, a = np.mgrid[0:across, 0:along]
-    a = (a.ravel() - (along - 1) / 2) * square_m
-    b = (b.ravel() - (across - 1) / 2) * square_m
+    board = chessboard_object_points(squares, square_m).astype(np.float64)
+    a = board[:, 0] - (squares[0] - 2) * square_m / 2  # from the board's centre
+    b = board[:, 1] - (squares[1] - 2) * square_m / 2
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     return np.column_stack([x_m + c * a - s * b, y_m + s * a + c * b, np.zeros(a.size)])
 
@@ -296,10 +295,10 @@ def solve_pose_from_floor_chessboard(intrinsics: CameraIntrinsics, image: np.nda
                                      image_right_heading_rad: float | None = None) -> CameraCalibration:
     """The camera's pose from a chessboard lying on the floor at board = (x_m, y_m, yaw_rad).
 
-    A board of even x even squares looks the same turned by 180 degrees, so the corners OpenCV finds
-    fit two camera poses equally; image_right_heading_rad (roughly where the image's x axis points
-    on the floor, e.g. the cell file's camera yaw) picks one. Mirrored orderings put the camera under
-    the floor and are discarded."""
+    The inner corners alone fit two camera poses equally (the grid turned by 180 degrees; an 8 x 6
+    board even looks the same turned), so image_right_heading_rad (roughly where the image's x axis
+    points on the floor, e.g. the cell file's camera yaw) picks one. Mirrored orderings put the
+    camera under the floor and are discarded."""
     found = find_chessboard(image, squares)
     if found is None:
         raise CalibrationError(f"{intrinsics.name}: no {squares[0]}x{squares[1]} chessboard found in the image")

@@ -166,9 +166,9 @@ def feature_cross_check(a: CameraCalibration, image_a: np.ndarray, b: CameraCali
     ideal_a = cv2.undistortPoints(pixels_a.reshape(-1, 1, 2), a.camera_matrix, a.distortion, P=a.camera_matrix)
     ideal_b = cv2.undistortPoints(pixels_b.reshape(-1, 1, 2), b.camera_matrix, b.distortion, P=b.camera_matrix)
     _, inliers = cv2.findHomography(ideal_a, ideal_b, cv2.RANSAC, HOMOGRAPHY_THRESHOLD_PX)
-    keep = inliers is not None and inliers.ravel().astype(bool)
-    if keep is False or keep.sum() < MIN_FEATURE_MATCHES:
+    if inliers is None or inliers.sum() < MIN_FEATURE_MATCHES:
         raise CalibrationError(f"{a.name} & {b.name}: too few feature matches agree on one floor plane")
+    keep = inliers.ravel().astype(bool)
     floor = a.pixels_to_plane(pixels_a[keep], height_m)
     residual = np.linalg.norm(b.project(floor) - pixels_b[keep], axis=1)
     ok, rvec, tvec = cv2.solvePnP(floor, pixels_b[keep], b.camera_matrix, b.distortion, b.rvec.copy(), b.tvec.copy(),

@@ -29,6 +29,7 @@ from .cell import CameraSpec, Cell
 SUPERSAMPLING = 4  # per pixel side
 OUTLINE_SAMPLES = 16  # per board edge, for its (curved) outline in the image
 BOARD_GREY_SCALE = 0.9  # the held board is lit less than the floor below the lights
+BOARD_NOISE_STREAM = 0xB0A2D  # the board's sensor noise: its own random stream, per seed and frame index
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class ChessboardViewRenderer:
         self.square_m = square_m
         self.floor = CameraRenderer(cell, spec, seed)  # the camera's view of the floor behind the board
         self._vignette = _vignette(self.camera, spec.vignetting)
-        self._rng = np.random.default_rng([seed, 0xB0A2D])
+        self._seed = seed
         # Normalized image coordinates of every pixel centre, one pixel wider all round (for interpolation).
         v, u = np.mgrid[-1:spec.height_px + 1, -1:spec.width_px + 1]
         normalized = cv2.undistortPoints(np.column_stack([u.ravel(), v.ravel()]).astype(np.float64).reshape(-1, 1, 2),
@@ -91,7 +92,8 @@ class ChessboardViewRenderer:
         return bool(self.camera.in_view(outline).all() and self.camera.in_image(self.camera.project(outline)).all())
 
     def render(self, pose: BoardPose, t_s: float = 0.0) -> np.ndarray:
-        """The frame at t_s (the floor behind the board as the cell camera sees it then)."""
+        """The frame at t_s (the floor behind the board as the cell camera sees it then): a function of
+        the seed, the pose and the frame index round(t_s * rate_hz)."""
         frame = self.floor.render([], t_s).astype(np.float32)
         outline = self.outline_world(pose)
         if not self.camera.in_view(outline).all():
@@ -102,7 +104,8 @@ class ChessboardViewRenderer:
         if x1 <= x0 or y1 <= y0:
             return np.rint(frame).astype(np.uint8)
         coverage, albedo = self._board_window(pose, x0, y0, x1, y1)
-        noise = self._rng.normal(0.0, self.spec.noise_sigma, coverage.shape).astype(np.float32)
+        rng = np.random.default_rng([self._seed, BOARD_NOISE_STREAM, round(t_s * self.spec.rate_hz)])
+        noise = rng.normal(0.0, self.spec.noise_sigma, coverage.shape).astype(np.float32)
         board = albedo * self._vignette[y0:y1, x0:x1] + noise
         window = frame[y0:y1, x0:x1]
         window[...] = window * (1 - coverage) + board * coverage
@@ -122,11 +125,10 @@ class ChessboardViewRenderer:
         normal = R_cb[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             depth = float(normal @ t_cb) / (normal[0] * rays[0] + normal[1] * rays[1] + normal[2])
-        # Board coordinates of each ray's hit: R_cb^T (depth * ray - t_cb), in squares from the margin's corner.
-        a = (R_cb[0, 0] * (depth * rays[0] - t_cb[0]) + R_cb[1, 0] * (depth * rays[1] - t_cb[1])
-             + R_cb[2, 0] * (depth - t_cb[2])) / self.square_m + self._cells.shape[1] / 2
-        b = (R_cb[0, 1] * (depth * rays[0] - t_cb[0]) + R_cb[1, 1] * (depth * rays[1] - t_cb[1])
-             + R_cb[2, 1] * (depth - t_cb[2])) / self.square_m + self._cells.shape[0] / 2
+        # Board coordinates of each ray's hit, R_cb^T (depth * ray - t_cb), in squares from the margin's corner.
+        hit = (depth * rays[0] - t_cb[0], depth * rays[1] - t_cb[1], depth - t_cb[2])
+        a = sum(R_cb[i, 0] * hit[i] for i in range(3)) / self.square_m + self._cells.shape[1] / 2
+        b = sum(R_cb[i, 1] * hit[i] for i in range(3)) / self.square_m + self._cells.shape[0] / 2
         on_board = (depth > 0) & (a >= 0) & (a < self._cells.shape[1]) & (b >= 0) & (b < self._cells.shape[0])
         column = np.floor(np.where(on_board, a, 0)).astype(np.intp)
         row = np.floor(np.where(on_board, b, 0)).astype(np.intp)
@@ -161,8 +163,8 @@ def calibration_poses(renderer: ChessboardViewRenderer, count: int, seed: int,
                       distance_range_m: tuple[float, float] = (0.4, 0.9),
                       tilt_range_rad: tuple[float, float] = (0.35, 0.9)) -> list[BoardPose]:
     """count board poses a careful operator would hold: centres spread over the image (a jittered
-    grid, corners included), at various distances, each tilted 20-50 degrees about a varying axis;
-    only poses with the whole board in the image."""
+    grid, corners included), at various distances, each tilted 20-50 degrees from facing the camera
+    about a varying axis; only poses with the whole board in the image."""
     rng = np.random.default_rng(seed)
     w, h = renderer.spec.width_px, renderer.spec.height_px
     columns = max(1, round(math.sqrt(count * w / h)))

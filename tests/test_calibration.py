@@ -302,6 +302,15 @@ def test_bad_input_gives_clear_errors(views, floor_frames, tmp_path, capsys):
                            "--image", str(tmp_path / "blank.png"), "--out", str(tmp_path / "cam0.json")]) == 1
     assert "0 known floor markers in view" in capsys.readouterr().err
     assert not (tmp_path / "cam0.json").exists()  # nothing written on failure
+    zenoh_pose = ["pose", str(CELL_FILE), "--camera", "cam0", "--intrinsics", str(tmp_path / "lens.json"),
+                  "--out", str(tmp_path / "cam0.json"), "--timeout", "1", "--zenoh"]
+    assert calibrate.main([*zenoh_pose, "tcp/127.0.0.1:1"]) == 1  # nobody there
+    assert "no frame from camera cam0 on tcp/127.0.0.1:1 within 1 s" in capsys.readouterr().err
+    assert calibrate.main([*zenoh_pose, "nonsense"]) == 1
+    assert "zenoh endpoint 'nonsense': " in capsys.readouterr().err
+    assert calibrate.main([*pose[:-1], str(tmp_path / "no" / "such" / "folder.json"), "--intrinsics",
+                           str(tmp_path / "lens.json")]) == 1
+    assert "No such file or directory" in capsys.readouterr().err
     (tmp_path / "bad.toml").write_text("[arena\nlength_m = ")
     true_calibration("cam1").save(tmp_path / "cam1.json")
     assert calibrate.main(["overlap", str(tmp_path / "lens.json"), str(tmp_path / "cam1.json"), "--cell",

@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
+import zenoh
 
 from floorloop.host.calibration import (DEFAULT_SQUARE_M, DEFAULT_SQUARES, CalibrationError, CameraCalibration,
                                         CameraIntrinsics, calibrate_intrinsics, load_views,
@@ -113,12 +114,14 @@ def intrinsics_command(args) -> int:
 
 
 def frame_from_zenoh(endpoint: str, camera: str, timeout_s: float):
-    import zenoh  # only this path needs it
-
+    """The first frame of the camera published on the zenoh network reached through endpoint."""
     config = zenoh.Config()
     config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    session = zenoh.open(config)
+    try:
+        config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        session = zenoh.open(config)
+    except zenoh.ZError as error:
+        raise CalibrationError(f"zenoh endpoint {endpoint!r}: {str(error).split(' at /')[0]}") from error
     try:
         source = ZenohCameraSource(session, f"floorloop/*/camera/{camera}/frame")
         try:
@@ -256,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(sys.argv[1:] if argv is None else argv)
     try:
         return args.run(args)
-    except CalibrationError as error:
+    except (CalibrationError, OSError) as error:  # OSError: an output file that cannot be written
         print(f"floorloop calibrate {args.command}: {error}", file=sys.stderr)
         return 1
 
