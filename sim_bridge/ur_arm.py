@@ -374,7 +374,7 @@ def limit_joint_speed(q_old, q_new, dt) -> np.ndarray:
 @dataclass
 class UrArm:
     """Joint state, the TCP offset and a queue of motions. step(dt_s) advances it."""
-    q: np.ndarray = field(default_factory=lambda: np.array([0.0, -math.pi / 2, 0.0, -math.pi / 2, 0.0, 0.0]))
+    q: np.ndarray = field(default_factory=lambda: np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0]))
     tcp_offset: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
     def __post_init__(self):

@@ -79,12 +79,31 @@ class UrEmulator:
                     "yaw_rad": self.config.mount_yaw_rad}}
 
 
+CONTROL_CALLS = ("protective_stop", "emergency_stop", "set_tool_digital_input", "state_dict", "tcp_pose")
+
+
+def _serve_control_lines(emulator: UrEmulator, lines, reply) -> None:
+    """Fault injection for an emulator in its own process: one JSON call per line, one JSON reply per line,
+    e.g. {"call": "protective_stop", "args": ["collision"]} -> {"ok": true, "result": null}."""
+    import json
+    for line in lines:
+        try:
+            request = json.loads(line)
+            if request.get("call") not in CONTROL_CALLS:
+                raise ValueError(f"unknown call {request.get('call')!r}; calls are {', '.join(CONTROL_CALLS)}")
+            result = getattr(emulator, request["call"])(*request.get("args", []))
+            reply({"ok": True, "result": result.tolist() if hasattr(result, "tolist") else result})
+        except (ValueError, TypeError, AttributeError) as error:
+            reply({"ok": False, "error": str(error)})
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Runs one emulated UR5e until interrupted (ur_rtde holds the GIL while it blocks, so its
-    clients must live in another process than the emulator)."""
+    """Runs one emulated UR5e until stdin closes or SIGTERM. ur_rtde holds the GIL while it blocks,
+    so its clients must run in another process than the emulator."""
     import argparse
     import json
     import signal
+    import sys
     import threading
 
     parser = argparse.ArgumentParser(prog="python -m floorloop.sim_bridge.ur_emulator", description=main.__doc__)
@@ -93,13 +112,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dashboard-port", type=int, default=29999)
     parser.add_argument("--powered-on", action="store_true", help="start RUNNING with the brakes released")
     parser.add_argument("--unlock-delay", type=float, default=5.0, help="protective-stop unlock delay (s)")
+    parser.add_argument("--brake-release-time", type=float, default=1.0, help="IDLE to RUNNING (s)")
     args = parser.parse_args(argv)
     config = UrConfig(host=args.host, rtde_port=args.rtde_port, dashboard_port=args.dashboard_port,
-                      powered_on=args.powered_on, protective_stop_unlock_delay_s=args.unlock_delay)
+                      powered_on=args.powered_on, protective_stop_unlock_delay_s=args.unlock_delay,
+                      brake_release_time_s=args.brake_release_time)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
+
+    def reply(message: dict) -> None:
+        print(json.dumps(message), flush=True)
+
     with UrEmulator(config) as emulator:
-        print(json.dumps({name: f"{host}:{port}" for name, (host, port) in emulator.endpoints().items()}), flush=True)
+        reply({name: f"{host}:{port}" for name, (host, port) in emulator.endpoints().items()})
+        control = threading.Thread(target=lambda: (_serve_control_lines(emulator, sys.stdin, reply), done.set()),
+                                   daemon=True)
+        control.start()
         try:
             done.wait()
         except KeyboardInterrupt:
