@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cell import Obstacle
+from .cell import CellError, Obstacle, _build
 from .physics import Pose, advance
 
 # Position type ids as MiR numbers them (GET /position_types).
@@ -47,6 +47,37 @@ class MirMap:
             if p.name == name:
                 return p
         raise KeyError(f"no position named {name!r} on map {self.name!r}")
+
+
+POSITION_TYPE_NAMES = {"robot_position": ROBOT_POSITION, "charger": CHARGING_STATION, "charger_entry": CHARGING_STATION_ENTRY}
+
+
+def map_from_config(raw: dict, where: str = "[mir.map]") -> MirMap:
+    """A map from its TOML table: name, width_m, height_m, resolution_m, [[obstacle]] boxes as in the cell
+    file, and [[position]] entries {name, x_m, y_m, heading_rad, type = robot_position|charger|charger_entry,
+    parent = the charger an entry leads to}."""
+    raw = dict(raw)
+    obstacles = tuple(_build(Obstacle, o, f"{where} [[obstacle]]") for o in raw.pop("obstacle", []))
+    positions = []
+    for entry in raw.pop("position", []):
+        entry = dict(entry)
+        type_name = entry.pop("type", "robot_position")
+        if type_name not in POSITION_TYPE_NAMES:
+            raise CellError(f"{where} position {entry.get('name')!r}: type is one of {sorted(POSITION_TYPE_NAMES)}")
+        positions.append(_build(NamedPosition, {**entry, "type_id": POSITION_TYPE_NAMES[type_name]}, f"{where} [[position]]"))
+    floor = _build(MirMap, {**raw, "obstacles": obstacles, "positions": tuple(positions)}, where)
+    names = [p.name for p in floor.positions]
+    if len(set(names)) != len(names):
+        raise CellError(f"{where}: position names must be unique")
+    for p in floor.positions:
+        if not (0 < p.x_m < floor.width_m and 0 < p.y_m < floor.height_m):
+            raise CellError(f"{where}: position {p.name!r} is off the floor")
+        if (p.type_id == CHARGING_STATION_ENTRY) != (p.parent is not None) or (p.parent is not None and p.parent not in names):
+            raise CellError(f"{where}: position {p.name!r}: a charger entry names its charger as parent, nothing else has one")
+    for box in floor.obstacles:
+        if not (box.x_min_m < box.x_max_m and box.y_min_m < box.y_max_m):
+            raise CellError(f"{where}: obstacle {box.name!r} has min >= max")
+    return floor
 
 
 def default_map() -> MirMap:

@@ -49,15 +49,19 @@ class MirEmulator:
         self._stepper = threading.Thread(target=self._run, name="mir-stepper", daemon=True)
 
     # --- life cycle ----------------------------------------------------------------------------
-    def start(self) -> None:
+    def start(self, step_in_real_time: bool = True) -> None:
+        """Serves REST and Modbus; steps itself at speed_factor x real time unless the caller (a world
+        in lockstep) calls step() itself."""
         self._booting_until = time.monotonic() + self.config.boot_time_s
         self.rest.start()
         self.modbus.start()
-        self._stepper.start()
+        if step_in_real_time:
+            self._stepper.start()
 
     def stop(self) -> None:
         self._stop.set()
-        self._stepper.join(timeout=5)
+        if self._stepper.is_alive():
+            self._stepper.join(timeout=5)
         self.rest.stop()
         self.modbus.stop()
 

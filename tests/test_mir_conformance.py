@@ -17,7 +17,8 @@ import uuid
 import pytest
 from pymodbus.client import ModbusTcpClient
 
-from floorloop.host.mir_driver import (CHARGING_TEXT, MirApiError, MirClient, MirConnectionError, MirMissionAborted, MirModbus)
+from floorloop.host.mir_driver import CHARGING_TEXT, MirApiError, MirClient, MirConnectionError, MirMissionAborted, MirModbus
+from floorloop.host.secrets import SecretsError, load_secrets
 from floorloop.sim_bridge.mir_emulator import MirConfig, MirEmulator
 from floorloop.tools import mir_cli
 
@@ -573,3 +574,13 @@ def test_modbus_garbage_truncated_frames_and_floods_leave_other_clients_served(m
         for i in range(300):
             plc.set_plc_register(1, i)
         assert plc.plc_register(1) == 299.0 and plc.status().state_id == 3
+
+
+def test_mir_credentials_come_from_the_secrets_file_or_the_environment(tmp_path):
+    path = tmp_path / "secrets.toml"
+    path.write_text('[mir]\nuser = "Distributor"\npassword = "from-file"\n')
+    path.chmod(0o600)
+    assert load_secrets(path, environ={}).mir_credentials() == ("Distributor", "from-file")
+    assert load_secrets(path, environ={"FLOORLOOP_MIR_PASSWORD": "from-env"}).mir_credentials() == ("Distributor", "from-env")
+    with pytest.raises(SecretsError):
+        load_secrets(None, environ={"FLOORLOOP_MIR_PASSWORD": "x"}).mir_credentials()

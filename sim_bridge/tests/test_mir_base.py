@@ -1,8 +1,11 @@
 """The MiR base model: planning around obstacles, following the plan, blockages, localisation, battery."""
 import math
 
-from floorloop.sim_bridge.cell import Obstacle
-from floorloop.sim_bridge.mir_base import BaseLimits, MirBase, MirMap, NamedPosition, NavState, CHARGING_STATION, default_map, plan_path
+import pytest
+
+from floorloop.sim_bridge.cell import CellError, Obstacle
+from floorloop.sim_bridge.mir_base import (CHARGING_STATION, CHARGING_STATION_ENTRY, BaseLimits, MirBase, MirMap, NamedPosition,
+                                           NavState, default_map, map_from_config, plan_path)
 from floorloop.sim_bridge.physics import Pose
 
 WALL = Obstacle("wall", 4.0, 5.0, 0.0, 6.0)  # leaves a gap only at the top of an 8 m high floor
@@ -141,3 +144,22 @@ def test_the_battery_drains_idle_faster_driving_and_charges_on_the_charger():
     docked.navigate_to(5.0, 7.0, None)
     drive(docked)
     assert docked.docked_at() is None
+
+
+def test_a_map_from_its_config_table_and_its_errors():
+    raw = {"name": "Hall 2", "width_m": 20.0, "height_m": 10.0,
+           "obstacle": [{"name": "press", "x_min_m": 5.0, "x_max_m": 6.0, "y_min_m": 0.0, "y_max_m": 4.0}],
+           "position": [{"name": "C1", "x_m": 1.0, "y_m": 9.4, "heading_rad": 1.57, "type": "charger"},
+                        {"name": "C1_entry", "x_m": 1.0, "y_m": 8.4, "heading_rad": 1.57, "type": "charger_entry", "parent": "C1"},
+                        {"name": "Dock", "x_m": 15.0, "y_m": 2.0, "heading_rad": 0.0}]}
+    floor = map_from_config(raw)
+    assert floor.position("C1_entry").type_id == CHARGING_STATION_ENTRY and floor.obstacles[0].name == "press"
+    assert MirBase(floor, Pose(2.0, 2.0, 0.0)).navigate_to(15.0, 2.0, 0.0)
+    broken = [{**raw, "position": raw["position"] + [{"name": "Off", "x_m": 30.0, "y_m": 1.0, "heading_rad": 0.0}]},
+              {**raw, "position": [{**raw["position"][1], "parent": "nowhere"}]},
+              {**raw, "position": [{**raw["position"][0], "type": "lift"}]},
+              {**raw, "obstacle": [{"name": "flat", "x_min_m": 5.0, "x_max_m": 5.0, "y_min_m": 0.0, "y_max_m": 4.0}]},
+              {**raw, "colour": "blue"}]
+    for bad in broken:
+        with pytest.raises(CellError):
+            map_from_config(bad)
