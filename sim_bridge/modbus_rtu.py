@@ -58,6 +58,7 @@ class RtuCounters:
     too_short: int = 0
     other_slave: int = 0
     overruns: int = 0
+    bytes_received: int = 0
 
 
 def crc16_modbus(data: bytes) -> bytes:
@@ -76,6 +77,8 @@ class RtuSlave:
         self._decoder = DecodePDU(is_server=True)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._frame = bytearray()  # bytes since the last silent interval
+        self._overrun = False  # dropping bytes until the line is quiet
 
     @property
     def path(self) -> str:
@@ -93,35 +96,43 @@ class RtuSlave:
             self._thread.join(timeout=5)
         self.pty.close()
 
+    @property
+    def line_quiet(self) -> bool:
+        """Every byte received so far has been handled (as a frame or dropped)."""
+        return not self._frame and not self._overrun
+
     def _serve(self) -> None:
         loop = asyncio.new_event_loop()
-        frame = bytearray()
-        overrun = False
         last_byte_at = 0.0
         try:
             while not self._stop.is_set():
-                timeout = 0.1 if not frame and not overrun else self.line.frame_gap_s
+                timeout = self.line.frame_gap_s if self._frame or self._overrun else 0.1
                 readable, _, _ = select.select([self.pty.master], [], [], timeout)
                 if readable:
                     data = self.pty.read()
                     if data:
                         last_byte_at = time.monotonic()
-                        if not overrun:
-                            frame += data
-                            if len(frame) > MAX_ADU_BYTES:
-                                # a real UART buffer overflows: drop until the line is quiet
-                                overrun = True
-                                frame.clear()
+                        self._receive(data)
                         continue
-                if (frame or overrun) and time.monotonic() - last_byte_at >= self.line.frame_gap_s:
-                    if frame:
-                        self._handle(bytes(frame), loop)
-                    if overrun:
+                if not self.line_quiet and time.monotonic() - last_byte_at >= self.line.frame_gap_s:
+                    if self._frame:
+                        self._handle(bytes(self._frame), loop)
+                    if self._overrun:
                         self.counters.overruns += 1  # counted once the line is quiet again
-                    frame.clear()
-                    overrun = False
+                    self._frame.clear()
+                    self._overrun = False
         finally:
             loop.close()
+
+    def _receive(self, data: bytes) -> None:
+        if not self._overrun:
+            self._frame += data
+            if len(self._frame) > MAX_ADU_BYTES:
+                # a real UART buffer overflows: drop until the line is quiet
+                self._overrun = True
+                self._frame.clear()
+        # counted last, so that a reader who sees the count also sees the line busy
+        self.counters.bytes_received += len(data)
 
     def _handle(self, adu: bytes, loop: asyncio.AbstractEventLoop) -> None:
         if len(adu) < MIN_ADU_BYTES:

@@ -50,6 +50,15 @@ def line(gripper):
         yield port
 
 
+def send_and_settle(gripper: GripperDevice, line: serial.Serial, data: bytes) -> None:
+    """Writes bytes and waits until the emulator has taken all of them and the line is quiet
+    (a flood larger than the pty's buffer arrives in pieces, maybe with gaps between them)."""
+    expected = gripper.rtu.counters.bytes_received + len(data)
+    line.write(data)
+    wait_for(lambda: gripper.rtu.counters.bytes_received == expected and gripper.rtu.line_quiet,
+             what="the line quiet")
+
+
 def framed(adu: bytes) -> bytes:
     return adu + crc16_modbus(adu)
 
@@ -173,16 +182,16 @@ def test_illegal_functions_addresses_and_counts_get_modbus_exceptions(line):
 def test_garbage_truncation_bad_crc_other_slaves_and_floods_are_dropped_and_the_line_keeps_serving(gripper, line):
     counters = gripper.rtu.counters
     good = framed(READ_STATUS)
-    line.write(b"\x00\xff\x13")  # noise shorter than a frame
-    wait_for(lambda: counters.too_short == 1, what="short noise dropped")
-    line.write(good[:5])  # truncated frame
-    wait_for(lambda: counters.bad_crc == 1, what="truncated frame dropped")
-    line.write(good[:-1] + bytes([good[-1] ^ 0x01]))  # one bit flipped in the CRC
-    wait_for(lambda: counters.bad_crc == 2, what="bad CRC dropped")
-    line.write(framed(bytes.fromhex("050407D00003")))  # another slave on the bus
-    wait_for(lambda: counters.other_slave == 1, what="other slave ignored")
-    line.write(bytes(range(256)) * 40)  # a 10 kB flood without a gap
-    wait_for(lambda: counters.overruns >= 1, what="flood dropped")
+    send_and_settle(gripper, line, b"\x00\xff\x13")  # noise shorter than a frame
+    assert counters.too_short == 1
+    send_and_settle(gripper, line, good[:5])  # truncated frame
+    assert counters.bad_crc == 1
+    send_and_settle(gripper, line, good[:-1] + bytes([good[-1] ^ 0x01]))  # one bit flipped in the CRC
+    assert counters.bad_crc == 2
+    send_and_settle(gripper, line, framed(bytes.fromhex("050407D00003")))  # another slave on the bus
+    assert counters.other_slave == 1
+    send_and_settle(gripper, line, bytes(range(256)) * 40)  # a 10 kB flood
+    assert counters.overruns >= 1
     # nothing was answered to any of that: the next bytes on the line are the status reply
     assert ask(line, READ_STATUS, 11)[:3] == bytes.fromhex("090406")
     assert counters.frames_answered == 1
@@ -190,8 +199,8 @@ def test_garbage_truncation_bad_crc_other_slaves_and_floods_are_dropped_and_the_
 
 def test_the_driver_still_works_after_noise(gripper, driver, line):
     driver.activate()
-    line.write(bytes(range(256)) * 8)
-    wait_for(lambda: gripper.rtu.counters.overruns >= 1, what="flood dropped")
+    send_and_settle(gripper, line, bytes(range(256)) * 8)
+    assert gripper.rtu.counters.overruns >= 1
     assert driver.close().width_m == 0
 
 
