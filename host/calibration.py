@@ -41,6 +41,9 @@ class CameraCalibration:
     rvec: np.ndarray  # world -> camera (Rodrigues)
     tvec: np.ndarray  # world -> camera, m
     reprojection_error_px: float = float("nan")
+    # One standard deviation of the camera's centre along its least certain direction, from the pose
+    # solve's residual and how firmly its points pin the pose down (nan: not from a solve).
+    position_sigma_m: float = float("nan")
 
     @property
     def rotation(self) -> np.ndarray:
@@ -70,7 +73,7 @@ class CameraCalibration:
         return {"name": self.name, "width_px": self.width_px, "height_px": self.height_px,
                 "camera_matrix": self.camera_matrix.tolist(), "distortion": self.distortion.tolist(),
                 "rvec": self.rvec.reshape(3).tolist(), "tvec": self.tvec.reshape(3).tolist(),
-                "reprojection_error_px": self.reprojection_error_px}
+                "reprojection_error_px": self.reprojection_error_px, "position_sigma_m": self.position_sigma_m}
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n")
@@ -82,7 +85,8 @@ class CameraCalibration:
             return cls(raw["name"], int(raw["width_px"]), int(raw["height_px"]),
                        np.array(raw["camera_matrix"], np.float64).reshape(3, 3),
                        np.array(raw["distortion"], np.float64).reshape(-1), np.array(raw["rvec"], np.float64),
-                       np.array(raw["tvec"], np.float64), float(raw.get("reprojection_error_px", "nan")))
+                       np.array(raw["tvec"], np.float64), float(raw.get("reprojection_error_px", "nan")),
+                       float(raw.get("position_sigma_m", "nan")))
         except (OSError, KeyError, TypeError, ValueError, AttributeError) as error:
             raise CalibrationError(f"{path}: not a camera calibration ({error})") from error
 
@@ -141,11 +145,24 @@ def _solve_pose(name: str, width_px: int, height_px: int, camera_matrix: np.ndar
     if not ok:
         raise CalibrationError(f"{name}: solvePnP failed")
     rvec, tvec = cv2.solvePnPRefineLM(world, pixels, camera_matrix, distortion, rvec, tvec)
-    calibration = CameraCalibration(name, width_px, height_px, camera_matrix, distortion, rvec.reshape(3),
-                                    tvec.reshape(3))
-    residual = np.linalg.norm(calibration.project(world) - pixels, axis=1)
+    projected, jacobian = cv2.projectPoints(world, rvec, tvec, camera_matrix, distortion)
+    residual = (projected.reshape(-1, 2) - pixels).ravel()
+    # Pose covariance from the Gauss-Newton normal equations, scaled by the residual per degree of freedom.
+    variance_px2 = float(residual @ residual) / max(residual.size - 6, 1)
+    pose_covariance = variance_px2 * np.linalg.pinv(jacobian[:, :6].T @ jacobian[:, :6])
+    centre_jacobian = _camera_centre_jacobian(rvec.reshape(3), tvec.reshape(3))
+    centre_covariance = centre_jacobian @ pose_covariance @ centre_jacobian.T
     return CameraCalibration(name, width_px, height_px, camera_matrix, distortion, rvec.reshape(3), tvec.reshape(3),
-                             float(np.sqrt(np.mean(residual ** 2))))
+                             float(np.sqrt(2 * np.mean(residual ** 2))),
+                             float(np.sqrt(np.linalg.eigvalsh(centre_covariance).max())))
+
+
+def _camera_centre_jacobian(rvec: np.ndarray, tvec: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """d(-R^T t) / d(rvec, tvec), 3 x 6, by central differences."""
+    def centre(pose: np.ndarray) -> np.ndarray:
+        return -cv2.Rodrigues(pose[:3])[0].T @ pose[3:]
+    pose = np.concatenate([rvec, tvec])
+    return np.column_stack([(centre(pose + step * e) - centre(pose - step * e)) / (2 * step) for e in np.eye(6)])
 
 # Chessboard corners: the sector-based detector (more robust to blur and noise than the classic one),
 # with its own sub-pixel refinement (CALIB_CB_ACCURACY: 0.05-0.1 px on the emulated views, no better

@@ -123,8 +123,10 @@ def test_pose_from_floor_markers_with_the_recovered_intrinsics(calibrations, nam
     calibration = calibrations[name]
     error_mm = 1000 * np.linalg.norm(calibration.position_m - CameraModel(CAMERAS[name]).position_m)
     print(f"\n{name}: pose from the floor targets with the recovered intrinsics: camera position off by "
-          f"{error_mm:.2f} mm, reprojection RMS {calibration.reprojection_error_px:.3f} px")
+          f"{error_mm:.2f} mm (estimated sigma {calibration.position_sigma_m * 1000:.2f} mm), reprojection RMS "
+          f"{calibration.reprojection_error_px:.3f} px")
     assert error_mm < 5.0 and calibration.reprojection_error_px < 0.3
+    assert error_mm < 4 * calibration.position_sigma_m * 1000 and calibration.position_sigma_m < 0.005
 
 
 def test_pose_from_a_chessboard_on_the_floor(intrinsics):
@@ -135,9 +137,10 @@ def test_pose_from_a_chessboard_on_the_floor(intrinsics):
     lens = intrinsics["cam0"].intrinsics
     calibration = solve_pose_from_floor_chessboard(lens, image, board, image_right_heading_rad=spec.yaw_rad)
     error_mm = 1000 * np.linalg.norm(calibration.position_m - CameraModel(spec).position_m)
-    print(f"\ncam0: pose from the floor chessboard at {board}: camera position off by {error_mm:.1f} mm, "
-          f"reprojection RMS {calibration.reprojection_error_px:.3f} px")
+    print(f"\ncam0: pose from the floor chessboard at {board}: camera position off by {error_mm:.1f} mm (estimated "
+          f"sigma {calibration.position_sigma_m * 1000:.1f} mm), reprojection RMS {calibration.reprojection_error_px:.3f} px")
     assert error_mm < 40.0 and calibration.reprojection_error_px < 0.3
+    assert error_mm < 4 * calibration.position_sigma_m * 1000  # the estimate says how little to trust it
     # The 8 x 6 board looks the same turned round: without the camera's rough yaw there are two poses.
     with pytest.raises(CalibrationError, match="fits 2 camera poses"):
         solve_pose_from_floor_chessboard(lens, image, board)

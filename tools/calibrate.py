@@ -167,8 +167,9 @@ def pose_command(args) -> int:
                                                        image_right_heading_rad=cell.camera_yaw_rad[args.camera])
         what = f"the chessboard at {cell.chessboard}"
     x, y, z = calibration.position_m
-    print(f"{args.camera}: pose from {what}: camera at x {x:.4f} y {y:.4f} z {z:.4f} m, "
-          f"reprojection error RMS {calibration.reprojection_error_px:.3f} px")
+    print(f"{args.camera}: pose from {what}: camera at x {x:.4f} y {y:.4f} z {z:.4f} m "
+          f"(± {calibration.position_sigma_m * 1000:.1f} mm, 1 sigma), reprojection error RMS "
+          f"{calibration.reprojection_error_px:.3f} px")
     calibration.save(args.out)
     print(f"  written to {args.out}")
     return 0
