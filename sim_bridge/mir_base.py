@@ -97,7 +97,6 @@ def default_map() -> MirMap:
 @dataclass(frozen=True)
 class BaseLimits:
     """MiR100: 890 x 580 mm, 1.5 m/s top speed (it cruises slower under missions)."""
-    length_m: float = 0.89
     width_m: float = 0.58
     cruise_speed_m_s: float = 1.0
     docking_speed_m_s: float = 0.15

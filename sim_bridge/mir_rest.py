@@ -638,6 +638,7 @@ def _reject_constant(name: str):
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"  # keep-alive, as requests/httpx clients expect
     default_request_version = "HTTP/1.0"  # so a garbled request line still gets a status line with its 400
+    wbufsize = 1 << 16  # headers and body leave in one segment (no Nagle / delayed-ACK stall); flushed per request
     server_version = "MiR-Emulator"
     timeout = 30  # a silent or trickling client loses its connection, not a thread forever
     api: MirRestApi

@@ -10,7 +10,6 @@ import http.client
 import json
 import math
 import socket
-import struct
 import time
 import uuid
 
