@@ -236,6 +236,23 @@ def test_fleet_adapter_dock_and_charge_then_stop(mir):
     assert [e["state"] for e in call("GET", "mission_queue")[1]] == ["Aborted"]
 
 
+def test_fleet_adapter_localize_after_a_map_change(mir):
+    """localize(): a position for the estimate, then rmf_localize with it as position_estimate."""
+    call = Http(mir)
+    missions, _ = rmf_startup(call)
+    me, map_id = call("GET", "users/me")[1], call("GET", "status")[1]["map_id"]
+    status, estimate = call("POST", "positions", {"created_by_id": me["guid"], "map_id": map_id, "name": "rmf_localize_0",
+                                                  "orientation": -90.0, "pos_x": 2.5, "pos_y": 2.2, "type_id": 0})
+    assert status == 201 and has_spec_fields(estimate, "GetPosition")
+    assert call("POST", "positions", {**estimate, "type_id": 0})[0] == 409  # same guid again
+    status, entry = call("POST", "mission_queue", {"mission_id": missions["rmf_localize"], "parameters": [
+        {"id": "entry_position", "input_name": "position_estimate", "value": estimate["guid"]}]})
+    wait_until(lambda: call("GET", f"mission_queue/{entry['id']}")[1]["state"] == "Done")
+    robot = call("GET", "status")[1]
+    assert robot["position"] == {"x": 2.5, "y": 2.2, "orientation": -90.0} and robot["map_id"] == map_id
+    assert call("DELETE", f"positions/{estimate['guid']}") == (204, "")
+
+
 def test_stop_while_driving_stops_the_base(mir):
     call = Http(mir)
     missions = {m["name"]: m["guid"] for m in call("GET", "missions")[1]}
