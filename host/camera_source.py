@@ -89,15 +89,22 @@ class ZenohCameraSource(_NewestFrames):
 
 
 class VideoCaptureSource(_NewestFrames):
-    """A live camera through OpenCV: device is a device index (USB/UVC) or a URL."""
+    """A live camera through OpenCV: device is a device index (USB/UVC) or a URL. settings are
+    VideoCapture properties set before the first frame, e.g. {cv2.CAP_PROP_FRAME_WIDTH: 1280,
+    cv2.CAP_PROP_FRAME_HEIGHT: 720, cv2.CAP_PROP_FPS: 30}; one the device refuses is an error."""
 
     def __init__(self, camera: str, device: int | str, capture_latency_s: float = 0.0,
-                 clock: Callable[[], float] = time.monotonic, api_preference: int = cv2.CAP_ANY):
+                 clock: Callable[[], float] = time.monotonic, api_preference: int = cv2.CAP_ANY,
+                 settings: dict[int, float] | None = None):
         super().__init__()
         self.camera = camera
         self._capture = cv2.VideoCapture(device, api_preference)
         if not self._capture.isOpened():
             raise CameraSourceError(f"{camera}: cannot open video capture {device!r}")
+        for prop, value in (settings or {}).items():
+            if not self._capture.set(prop, value):
+                self._capture.release()
+                raise CameraSourceError(f"{camera}: the capture refused property {prop} = {value}")
         self._latency_s = capture_latency_s
         self._clock = clock
         self._stop = threading.Event()

@@ -89,6 +89,17 @@ def test_video_capture_stamps_each_frame_when_it_is_grabbed(video):
         source.close()
 
 
+def test_video_capture_applies_its_settings(video):
+    source = VideoCaptureSource("cam0", str(video), settings={cv2.CAP_PROP_POS_FRAMES: 5})  # the file honours a seek
+    try:
+        assert source.ended.wait(WAIT_S)
+        assert source.frames_received == FRAMES - 5 and frame_index(source.latest()["cam0"].image) == FRAMES - 1
+    finally:
+        source.close()
+    with pytest.raises(CameraSourceError, match="refused property"):  # a file has no exposure to set
+        VideoCaptureSource("cam0", str(video), settings={cv2.CAP_PROP_EXPOSURE: 0.01})
+
+
 def test_video_capture_that_cannot_open_says_so(tmp_path):
     with pytest.raises(CameraSourceError, match="cannot open"):
         VideoCaptureSource("cam0", str(tmp_path / "missing.avi"))
