@@ -319,6 +319,10 @@ def test_bad_input_gives_clear_errors(views, floor_frames, tmp_path, capsys):
     assert calibrate.main(["overlap", str(tmp_path / "lens.json"), str(tmp_path / "cam1.json"), "--cell",
                            str(tmp_path / "bad.toml")]) == 1
     assert "not a usable cell file" in capsys.readouterr().err
+    (tmp_path / "odd.toml").write_text(CELL_FILE.read_text().replace('"DICT_5X5_100"', '"DICT_NONE"'))
+    assert calibrate.main(["overlap", str(tmp_path / "lens.json"), str(tmp_path / "cam1.json"), "--cell",
+                           str(tmp_path / "odd.toml")]) == 1
+    assert "'DICT_NONE' is not an OpenCV ArUco dictionary" in capsys.readouterr().err
     assert calibrate.main(["overlap", str(tmp_path / "lens.json")]) == 1
     assert "at least two" in capsys.readouterr().err
     assert calibrate.main(["overlap", str(tmp_path / "lens.json"), str(tmp_path / "lens.json")]) == 1

@@ -60,9 +60,12 @@ class CellGeometry:
             with open(path, "rb") as f:
                 raw = tomllib.load(f)
             board = raw.get("calibration_target")
+            dictionary = raw["markers"].get("dictionary", "DICT_5X5_100")
+            if not str(dictionary).startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
+                raise ValueError(f"markers.dictionary {dictionary!r} is not an OpenCV ArUco dictionary")
             return cls((0.0, float(raw["arena"]["length_m"]), 0.0, float(raw["arena"]["width_m"])),
                        {int(t["id"]): (float(t["x_m"]), float(t["y_m"])) for t in raw.get("target", [])},
-                       float(raw["markers"]["floor_marker_size_m"]), raw["markers"].get("dictionary", "DICT_5X5_100"),
+                       float(raw["markers"]["floor_marker_size_m"]), dictionary,
                        set(raw["markers"]["robot_ids"]), float(raw["robot_defaults"]["height_m"]),
                        {c["name"]: float(c.get("yaw_rad", 0.0)) for c in raw.get("camera", [])},
                        None if board is None else (float(board["x_m"]), float(board["y_m"]),
