@@ -13,7 +13,8 @@ Map (MiR's documented register numbers; on the wire each is that number minus `w
     1 continue, 2 pause, 3 cancel current mission, 4 clear mission queue, 5 clear error,
     6 continue                                                                (write 1 to act)
     1001-2000 mission triggers linked by REST /modbus/missions                (write 1 to queue)
-Any other address, or a write to a read-only one, answers exception 2 (illegal data address).
+Any other address, or a write to a read-only one, answers exception 2 (illegal data address);
+an unknown function code answers exception 1 (illegal function).
 """
 from __future__ import annotations
 
@@ -187,15 +188,26 @@ class MirModbusServer:
         self._server: ModbusTcpServer | None = None
         self._thread = threading.Thread(target=self._loop.run_forever, name="mir-modbus", daemon=True)
         self.address: tuple[str, int] | None = None
+        self._last_function: int | None = None
 
     def start(self) -> None:
         self._thread.start()
         asyncio.run_coroutine_threadsafe(self._listen(), self._loop).result(timeout=10)
 
     async def _listen(self) -> None:
-        self._server = ModbusTcpServer(self.map, address=(self._host, self._port))
+        self._server = ModbusTcpServer(self.map, address=(self._host, self._port), trace_packet=self._echo_unknown_function)
         await self._server.serve_forever(background=True)
         self.address = self._server.transport.sockets[0].getsockname()[:2]
+
+    def _echo_unknown_function(self, sending: bool, data: bytes) -> bytes:
+        """pymodbus answers a function code it does not know with function byte 0x80; a device echoes
+        the request's code with the top bit set (0x63 -> 0xE3). That answer is sent while the request
+        is still being decoded (same loop, no await between), so the last request seen is the one."""
+        if not sending:
+            self._last_function = data[7] if len(data) > 7 else None
+        elif len(data) == 9 and data[7] == 0x80 and self._last_function:
+            data = data[:7] + bytes([self._last_function | 0x80]) + data[8:]
+        return data
 
     def stop(self) -> None:
         if self._server is not None:

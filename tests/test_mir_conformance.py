@@ -389,6 +389,8 @@ def test_driver_errors_credentials_refused_connection_and_booting(mir):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         closed_port = probe.getsockname()[1]
+    with pytest.raises(MirConnectionError):
+        MirModbus("127.0.0.1", closed_port, timeout_s=1.0).connect()
     sleeps = []
     with pytest.raises(MirConnectionError):
         MirClient(f"http://127.0.0.1:{closed_port}", USER, PASSWORD, retries=3, backoff_s=0.1, sleep=sleeps.append).status()
@@ -585,7 +587,7 @@ def test_modbus_garbage_truncated_frames_and_floods_leave_other_clients_served(m
     with socket.create_connection((host, port), timeout=5) as s:
         s.sendall(b"\x00\x01\x00\x00\x00\x02\x01\x63")  # function 0x63 does not exist
         reply = s.recv(256)
-        assert reply[7] & 0x80 and reply[8] == 1  # illegal function (pymodbus puts 0x80, not 0xE3, in the function byte)
+        assert reply[:2] == b"\x00\x01" and reply[7:9] == b"\xe3\x01"  # the function echoed with the error bit: illegal function
     with MirModbus(host, port) as plc:
         for i in range(300):
             plc.set_plc_register(1, i)
