@@ -763,7 +763,7 @@ class MirRestServer:
         self._thread.start()
 
     def stop(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
-        if self._thread is not None:
+        if self._thread is not None:  # shutdown() would wait forever for a loop that never ran
+            self.httpd.shutdown()
             self._thread.join(timeout=5)
+        self.httpd.server_close()

@@ -602,3 +602,25 @@ def test_mir_credentials_come_from_the_secrets_file_or_the_environment(tmp_path)
     assert load_secrets(path, environ={"FLOORLOOP_MIR_PASSWORD": "from-env"}).mir_credentials() == ("Distributor", "from-env")
     with pytest.raises(SecretsError):
         load_secrets(None, environ={"FLOORLOOP_MIR_PASSWORD": "x"}).mir_credentials()
+
+
+def test_a_world_in_lockstep_steps_the_emulator_itself():
+    emulator = MirEmulator(MirConfig(http_port=0, modbus_port=0))
+    emulator.start(step_in_real_time=False)
+    try:
+        call = Http(emulator)
+        missions = {m["name"]: m["guid"] for m in call("GET", "missions")[1]}
+        entry = call("POST", "mission_queue", {"mission_id": missions["rmf_move"], "parameters": [
+            {"id": "X", "value": 3.0}, {"id": "Y", "value": 2.0}, {"id": "Orientation", "value": 0.0}]})[1]
+        time.sleep(0.2)
+        assert call("GET", f"mission_queue/{entry['id']}")[1]["state"] == "Pending"  # no steps, no progress
+        steps = 0
+        while call("GET", f"mission_queue/{entry['id']}")[1]["state"] != "Done":
+            for _ in range(20):
+                emulator.step(0.05)
+            steps += 20
+            assert steps < 20 * 60 * 5, "not done in 5 simulated minutes"
+        assert emulator.state_dict()["sim_time_s"] == pytest.approx(steps * 0.05)
+        assert abs(emulator.pose().x_m - 3.0) < 0.05
+    finally:
+        emulator.stop()
