@@ -18,6 +18,7 @@ from pathlib import Path
 
 import zenoh
 
+from floorloop.host.calibration import load_intrinsics
 from floorloop.host.camera_source import ZenohCameraSource
 from floorloop.host.cell_description import CellDescription, nominal_intrinsics
 from floorloop.host.extrinsics import calibrate_from_floor_targets
@@ -113,12 +114,21 @@ def robot_drivers(cell: CellDescription, endpoints: dict | None = None, secrets_
 
 @contextlib.contextmanager
 def fleet_session(cell: CellDescription, session: zenoh.Session, drivers: dict[int, RobotDriver],
-                  settings: FleetSettings = FleetSettings(), recorder=None) -> Iterator[FleetController]:
-    """Cameras calibrated from the floor targets, robots connected and seen: a running fleet controller."""
+                  settings: FleetSettings = FleetSettings(), recorder=None,
+                  calibration_dir: Path | None = None) -> Iterator[FleetController]:
+    """Cameras calibrated from the floor targets, robots connected and seen: a running fleet controller.
+    Each camera's lens comes from calibration_dir (`floorloop calibrate intrinsics` writes it), else from
+    the cell file; its pose is solved again from the floor targets at every start, since a camera
+    may have been knocked since the last run."""
     source = ZenohCameraSource(session, f"floorloop/{cell.name}/camera/*/frame")
     fleet = None
     try:
-        intrinsics = {camera["name"]: nominal_intrinsics(camera) for camera in cell.cameras}
+        names = [camera["name"] for camera in cell.cameras]
+        if calibration_dir is not None:
+            intrinsics = {name: (lens.camera_matrix, lens.distortion)
+                          for name, lens in load_intrinsics(calibration_dir, names).items()}
+        else:
+            intrinsics = {camera["name"]: nominal_intrinsics(camera) for camera in cell.cameras}
         calibrations = calibrate_from_floor_targets(cell, source, intrinsics)
         fleet = FleetController(cell, source, drivers, calibrations, settings, recorder)
         fleet.start()

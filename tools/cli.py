@@ -12,6 +12,7 @@ COMMANDS = {
     "provision": ("floorloop.tools.provision", "configure a robot over its serial console and check it"),
     "sim": ("floorloop.sim_bridge.cli", "start the emulated cell and print its endpoints"),
     "flash": ("floorloop.tools.flash", "build the robot firmware and upload it over USB serial"),
+    "calibrate": ("floorloop.tools.calibrate", "cameras: intrinsics from chessboard views, pose from floor targets, overlap"),
     "run": ("floorloop.tools.run", "the host controller of a cell (real, or --sim): send robots to targets, stop"),
     "experiments": ("floorloop.tools.experiments", "the reference experiments on the emulated cell, against ground truth"),
     "plot": ("floorloop.tools.plot", "draw a recorded run: trajectories, error charts (PNG)"),

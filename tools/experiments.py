@@ -2,7 +2,7 @@
 ground truth.
 
     floorloop experiments [CELL] [--single N] [--multi N] [--sequential N] [--robustness]
-                          [--record FILE] [--plot DIR]
+                          [--calibration DIR] [--record FILE] [--plot DIR]
 
 (1) single: each robot in turn to 3 targets, N trials per robot, the others parked; it goes home after.
 (2) multi: all robots to 3 targets at once (optimal assignment, collision avoidance), N trials,
@@ -222,7 +222,7 @@ def print_table(summaries: dict[str, TrialSummary]) -> bool:
 
 
 def run_experiments(cell_file: Path, single: int, multi: int, sequential: int, robustness: bool,
-                    record: Path | None) -> tuple[bool, dict[str, TrialSummary]]:
+                    record: Path | None, calibration_dir: Path | None = None) -> tuple[bool, dict[str, TrialSummary]]:
     with emulated_cell(cell_file) as (sim, cell_copy):
         cell = CellDescription.load(cell_copy)
         recorder = Recorder(record, overwrite=True) if record else None
@@ -230,7 +230,8 @@ def run_experiments(cell_file: Path, single: int, multi: int, sequential: int, r
             record_meta(recorder, cell, "single" if single else "sequential" if not multi else "parallel",
                         {"phase": "connect"})
         try:
-            with fleet_session(cell, sim.session, robot_drivers(cell, sim.endpoints), recorder=recorder) as fleet:
+            with fleet_session(cell, sim.session, robot_drivers(cell, sim.endpoints), recorder=recorder,
+                               calibration_dir=calibration_dir) as fleet:
                 print(f"emulated cell {cell.name} in its own process (zenoh {sim.endpoint}); "
                       f"{len(fleet.drivers)} robots connected, {len(fleet.perception)} cameras calibrated", flush=True)
                 experiments = Experiments(fleet, sim, recorder)
@@ -270,13 +271,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--multi", type=int, default=30, help="trials of experiment (2), all robots at once")
     parser.add_argument("--sequential", type=int, default=1, help="trials of experiment (2) in sequential mode")
     parser.add_argument("--robustness", action="store_true", help="run the robustness scenarios too")
+    parser.add_argument("--calibration", type=Path, help="camera intrinsics (floorloop calibrate); default: the cell's")
     parser.add_argument("--record", type=Path, help="write the run to this JSON Lines file")
     parser.add_argument("--plot", type=Path, help="draw the recording's plots into this folder (needs --record)")
     args = parser.parse_args(argv)
     if args.plot and not args.record:
         parser.error("--plot needs --record")
     passed, _ = run_experiments(Path(args.cell), args.single, args.multi, args.sequential, args.robustness,
-                                args.record)
+                                args.record, args.calibration)
     if args.plot:
         from . import plot
         plot.main([str(args.record), "--out", str(args.plot)])

@@ -1,6 +1,7 @@
 """floorloop run: the host controller of a cell, against real robots and cameras or the emulated cell.
 
-    floorloop run [CELL] [--sim] [--zenoh ENDPOINT] [--secrets FILE] [--record FILE] [--do COMMAND]...
+    floorloop run [CELL] [--sim] [--zenoh ENDPOINT] [--secrets FILE] [--calibration DIR] [--record FILE]
+                  [--do COMMAND]...
 
 Real cell: robots at the cell file's addresses with keys from the secrets file (or the environment),
 camera frames from zenoh at ENDPOINT. --sim starts the emulated cell instead and uses its endpoints.
@@ -22,6 +23,7 @@ import argparse
 import contextlib
 import sys
 import threading
+from pathlib import Path
 
 from floorloop.host.calibration import CalibrationError
 from floorloop.host.cell_description import CellDescription, CellFileError
@@ -148,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim", action="store_true", help="start the emulated cell and drive it")
     parser.add_argument("--zenoh", default="tcp/127.0.0.1:7447", help="where the camera frames are (real cell)")
     parser.add_argument("--secrets", help="the secrets file with the robots' keys (real cell)")
+    parser.add_argument("--calibration", type=Path,
+                        help="a folder of camera intrinsics (floorloop calibrate); default: the cell file's")
     parser.add_argument("--record", help="write the run to this JSON Lines file (floorloop plot draws it)")
     parser.add_argument("--do", action="append", help="a command to run (repeatable); without, read stdin")
     parser.add_argument("--status-period", type=float, default=2.0, help="seconds between status lines")
@@ -166,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
                 recorder = stack.enter_context(Recorder(args.record, overwrite=True))
                 record_meta(recorder, cell, "parallel", {"command": "floorloop run"})
             drivers = robot_drivers(cell, endpoints, args.secrets)
-            fleet = stack.enter_context(fleet_session(cell, session, drivers, recorder=recorder))
+            fleet = stack.enter_context(fleet_session(cell, session, drivers, recorder=recorder,
+                                                      calibration_dir=args.calibration))
             print(f"cell {cell.name}: {len(drivers)} robots, cameras {sorted(fleet.perception)}", flush=True)
             operate(fleet, args.do, args.status_period)
         return 0
