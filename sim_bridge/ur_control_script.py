@@ -123,6 +123,8 @@ class RtdeControlProgram:
                 arm.stop_joints(10.0)
                 return False
             self._process(cmd)
+            if self.ctrl.program is not self:
+                return True     # the command ended the program (a protective stop): no done signal
             if self.pending_done is None:
                 self._signal(2)
         return True

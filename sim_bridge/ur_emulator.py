@@ -102,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     so its clients must run in another process than the emulator."""
     import argparse
     import json
+    import logging
     import signal
     import sys
     import threading
@@ -114,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--unlock-delay", type=float, default=5.0, help="protective-stop unlock delay (s)")
     parser.add_argument("--brake-release-time", type=float, default=1.0, help="IDLE to RUNNING (s)")
     args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s %(message)s")
     config = UrConfig(host=args.host, rtde_port=args.rtde_port, dashboard_port=args.dashboard_port,
                       powered_on=args.powered_on, protective_stop_unlock_delay_s=args.unlock_delay,
                       brake_release_time_s=args.brake_release_time)
