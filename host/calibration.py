@@ -16,6 +16,7 @@ cameras of a cell file.
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -339,3 +340,32 @@ def solve_pose_from_floor_chessboard(intrinsics: CameraIntrinsics, image: np.nda
         candidates.sort(key=lambda c: abs(np.remainder(
             np.arctan2(c.rotation[0, 1], c.rotation[0, 0]) - image_right_heading_rad + np.pi, 2 * np.pi) - np.pi))
     return candidates[0]
+
+
+def capture_board_views(source, camera: str, count: int, squares: tuple[int, int] = DEFAULT_SQUARES,
+                        min_motion_px: float = 40.0, timeout_s: float = 120.0, clock=time.monotonic) -> list[np.ndarray]:
+    """count frames of a chessboard held in front of a camera (source: any camera source), as a person
+    moves it: a frame is kept when the whole board is found, it is still (its corners moved less than
+    a pixel since the previous frame, so the view is not blurred) and it is at least min_motion_px
+    (mean corner distance) from every view kept so far."""
+    kept: list[np.ndarray] = []
+    kept_corners: list[np.ndarray] = []
+    previous: np.ndarray | None = None
+    last_frame_id = None
+    deadline = clock() + timeout_s
+    while len(kept) < count:
+        if clock() > deadline:
+            raise CalibrationError(f"{camera}: {len(kept)} of {count} board views within {timeout_s:g} s")
+        frame = source.latest().get(camera)
+        if frame is None or frame.frame_id == last_frame_id:
+            time.sleep(0.01)
+            continue
+        last_frame_id = frame.frame_id
+        corners = find_chessboard(frame.image, squares)
+        still = (corners is not None and previous is not None
+                 and float(np.linalg.norm(corners - previous, axis=1).mean()) < 1.0)
+        if still and all(float(np.linalg.norm(corners - c, axis=1).mean()) >= min_motion_px for c in kept_corners):
+            kept.append(frame.image)
+            kept_corners.append(corners)
+        previous = corners
+    return kept

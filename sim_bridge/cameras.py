@@ -2,15 +2,22 @@
 publishes its frames on zenoh as a real camera's driver would, under
 floorloop/<cell>/camera/<name>/frame (protocol/camera_frames.py: JPEG, grayscale, 50-byte header).
 
-Faults per camera: dropout for a duration, a lower frame rate, an exposure gain."""
+Faults per camera: dropout for a duration, a lower frame rate, an exposure gain. And a person holding a
+calibration chessboard in front of it (camera_board_sweep): the board at `count` poses spread over the
+image, `hold_s` each, as `floorloop calibrate capture` expects. The held-board views take a while to
+render, so a thread renders them and the camera shows them once they are ready; the world goes on."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from floorloop.protocol.camera_frames import CameraFrame, encode_frame
 
 from .camera import CameraRenderer, RobotView
+from .chessboard_views import ChessboardViewRenderer, calibration_poses
 from .world import World
 
 
@@ -24,6 +31,10 @@ class CameraState:
     exposure_gain: float = 1.0
     dropout_until_s: float = -math.inf
     frames_sent: int = 0
+    board_views: list[np.ndarray] = field(default_factory=list)  # a board sweep's views, once rendered
+    board_hold_s: float = 1.0
+    board_started_s: float | None = None
+    board_rendering: threading.Thread | None = None
 
 
 class EmulatedCameras:
@@ -45,6 +56,7 @@ class EmulatedCameras:
             camera.rate_hz = camera.renderer.spec.rate_hz
             camera.exposure_gain = 1.0
             camera.dropout_until_s = -math.inf
+            camera.board_views = []
 
     def robot_views(self) -> list[RobotView]:
         views = []
@@ -68,14 +80,16 @@ class EmulatedCameras:
             camera.frame_id += 1
             if now < camera.dropout_until_s:
                 continue  # the frame id still counts up: the host sees the gap
-            views = views or self.robot_views()
-            image = camera.renderer.render(views, now, camera.exposure_gain)
+            image = self._board_view(camera, now)
+            if image is None:
+                views = views or self.robot_views()
+                image = camera.renderer.render(views, now, camera.exposure_gain)
             self._publishers[name].put(encode_frame(CameraFrame(name, camera.frame_id, now, image)))
             camera.frames_sent += 1
 
     def inject_fault(self, fault: dict) -> None:
         """World.inject_fault's handler for kinds camera_dropout (duration_s), camera_rate (rate_hz),
-        camera_exposure (gain), each with "camera": its name."""
+        camera_exposure (gain), camera_board_sweep (count, hold_s), each with "camera": its name."""
         camera = self.cameras[fault["camera"]]
         kind = fault["kind"]
         if kind == "camera_dropout":
@@ -87,5 +101,36 @@ class EmulatedCameras:
             camera.rate_hz = rate
         elif kind == "camera_exposure":
             camera.exposure_gain = float(fault["gain"])
+        elif kind == "camera_board_sweep":
+            self._start_board_sweep(camera, int(fault.get("count", 12)), float(fault.get("hold_s", 1.0)))
         else:
             raise ValueError(f"unknown camera fault {kind!r}")
+
+    def _start_board_sweep(self, camera: CameraState, count: int, hold_s: float) -> None:
+        if not 6 <= count <= 40 or not 0.1 <= hold_s <= 10.0:
+            raise ValueError("a board sweep has 6 to 40 views held 0.1 to 10 s each")
+        if camera.board_rendering is not None and camera.board_rendering.is_alive():
+            raise ValueError(f"camera {camera.renderer.spec.name} is already rendering a board sweep")
+
+        def render() -> None:
+            renderer = ChessboardViewRenderer(self.world.cell, camera.renderer.spec, self.world.seed)
+            views = [renderer.render(pose, k * hold_s)
+                     for k, pose in enumerate(calibration_poses(renderer, count, self.world.seed))]
+            camera.board_views, camera.board_hold_s, camera.board_started_s = views, hold_s, None
+
+        camera.board_views = []
+        camera.board_rendering = threading.Thread(target=render, name="board-sweep", daemon=True)
+        camera.board_rendering.start()
+
+    @staticmethod
+    def _board_view(camera: CameraState, now: float) -> np.ndarray | None:
+        """The held board's view at now, while a rendered sweep lasts."""
+        if not camera.board_views:
+            return None
+        if camera.board_started_s is None:
+            camera.board_started_s = now
+        k = int((now - camera.board_started_s) / camera.board_hold_s)
+        if k >= len(camera.board_views):
+            camera.board_views = []
+            return None
+        return camera.board_views[k]

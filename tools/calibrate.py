@@ -1,5 +1,8 @@
 """`floorloop calibrate`: measure a cell's cameras and write the files the controller loads.
 
+    floorloop calibrate capture --zenoh ENDPOINT --camera NAME --out DIR [--count 12]
+        saves views of a chessboard someone holds still in front of the camera, each different enough
+        from the others (the emulated cell holds one when asked: a camera_board_sweep fault)
     floorloop calibrate intrinsics IMAGE_DIR --out FILE [--squares 8x6] [--square-m 0.035] [--name NAME]
         camera matrix and distortion from chessboard views (every image in IMAGE_DIR); writes an
         intrinsics file (host/calibration.py: CameraIntrinsics)
@@ -32,7 +35,7 @@ import cv2
 import zenoh
 
 from floorloop.host.calibration import (DEFAULT_SQUARE_M, DEFAULT_SQUARES, CalibrationError, CameraCalibration,
-                                        CameraIntrinsics, calibrate_intrinsics, load_views,
+                                        CameraIntrinsics, calibrate_intrinsics, capture_board_views, load_views,
                                         solve_pose_from_floor_chessboard, solve_pose_from_floor_markers)
 from floorloop.host.camera_overlap import feature_cross_check, marker_agreement, pairwise_overlaps
 from floorloop.host.camera_source import IMAGE_SUFFIXES, ZenohCameraSource
@@ -116,15 +119,42 @@ def intrinsics_command(args) -> int:
     return 0
 
 
-def frame_from_zenoh(endpoint: str, camera: str, timeout_s: float):
-    """The first frame of the camera published on the zenoh network reached through endpoint."""
+def zenoh_session(endpoint: str) -> zenoh.Session:
     config = zenoh.Config()
     config.insert_json5("scouting/multicast/enabled", "false")
     try:
         config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        session = zenoh.open(config)
+        return zenoh.open(config)
     except zenoh.ZError as error:
         raise CalibrationError(f"zenoh endpoint {endpoint!r}: {str(error).split(' at /')[0]}") from error
+
+
+def capture_command(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    session = zenoh_session(args.zenoh)
+    try:
+        source = ZenohCameraSource(session, f"floorloop/*/camera/{args.camera}/frame")
+        try:
+            print(f"{args.camera}: hold the {args.squares[0]}x{args.squares[1]} board still in {args.count} "
+                  f"places (corners, edges, centre; tilted)", flush=True)
+            views = capture_board_views(source, args.camera, args.count, args.squares, args.min_motion_px,
+                                        args.timeout)
+        finally:
+            source.close()
+    finally:
+        session.close()
+    for k, image in enumerate(views):
+        path = out / f"{args.camera}-{k:02d}.png"
+        if not cv2.imwrite(str(path), image):
+            raise CalibrationError(f"{path}: cannot be written")
+    print(f"  {len(views)} views written to {out}")
+    return 0
+
+
+def frame_from_zenoh(endpoint: str, camera: str, timeout_s: float):
+    """The first frame of the camera published on the zenoh network reached through endpoint."""
+    session = zenoh_session(endpoint)
     try:
         source = ZenohCameraSource(session, f"floorloop/*/camera/{camera}/frame")
         try:
@@ -232,6 +262,15 @@ def print_marker_agreement(calibrations: list[CameraCalibration], images: dict, 
 def parser() -> argparse.ArgumentParser:
     root = argparse.ArgumentParser(prog="floorloop calibrate", description=__doc__.split("\n\n")[0])
     commands = root.add_subparsers(dest="command", required=True)
+    capture = commands.add_parser("capture", help="save views of a chessboard held in front of a camera (zenoh)")
+    capture.add_argument("--zenoh", required=True, metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
+    capture.add_argument("--camera", required=True)
+    capture.add_argument("--out", required=True, help="folder for the views (PNG)")
+    capture.add_argument("--count", type=int, default=12)
+    capture.add_argument("--squares", type=squares, default=DEFAULT_SQUARES, help="ALONGxACROSS (default 8x6)")
+    capture.add_argument("--min-motion-px", type=positive, default=40.0, help="how different views must be")
+    capture.add_argument("--timeout", type=positive, default=120.0)
+    capture.set_defaults(run=capture_command)
     intrinsics = commands.add_parser("intrinsics", help="camera matrix and distortion from chessboard views")
     intrinsics.add_argument("image_dir")
     intrinsics.add_argument("--out", required=True)

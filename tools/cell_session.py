@@ -13,12 +13,13 @@ import subprocess
 import sys
 import tempfile
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
-from floorloop.host.calibration import load_intrinsics
+from floorloop.host.calibration import calibrate_intrinsics, capture_board_views, load_intrinsics
 from floorloop.host.camera_source import ZenohCameraSource
 from floorloop.host.cell_description import CellDescription, nominal_intrinsics
 from floorloop.host.extrinsics import calibrate_from_floor_targets
@@ -140,3 +141,30 @@ def fleet_session(cell: CellDescription, session: zenoh.Session, drivers: dict[i
         source.close()
         for driver in drivers.values():
             driver.transport.close()
+
+
+def measure_intrinsics(sim: EmulatedCell, cell: CellDescription, out_dir: Path, views: int = 12) -> dict[str, float]:
+    """Each emulated camera's lens, as a lab would measure it: the emulator holds a chessboard in
+    front of every camera (a camera_board_sweep), the views are captured from the camera frames on
+    zenoh and calibrated; <out_dir>/<camera>.intrinsics.json are written. Returns the RMS
+    reprojection errors (px)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    source = ZenohCameraSource(sim.session, f"floorloop/{cell.name}/camera/*/frame")
+
+    def calibrate(name: str) -> float:
+        images = capture_board_views(source, name, views)
+        result = calibrate_intrinsics(name, {f"{name}-{k:02d}": image for k, image in enumerate(images)})
+        result.intrinsics.save(out_dir / f"{name}.intrinsics.json")
+        return result.intrinsics.reprojection_error_px
+
+    names = [camera["name"] for camera in cell.cameras]
+    try:
+        for name in names:
+            # Held for 1.5 s: finding a board in a 1280x720 frame takes a few hundred ms, and a view is
+            # kept only when two frames in a row show the board still. A few more places than needed, as
+            # an operator would hold: a view too like another one is not kept.
+            sim.inject({"kind": "camera_board_sweep", "camera": name, "count": views + 4, "hold_s": 1.5})
+        with ThreadPoolExecutor(len(names)) as pool:
+            return dict(zip(names, pool.map(calibrate, names)))
+    finally:
+        source.close()

@@ -1,7 +1,8 @@
 """make demo: the protocol round trip against the C++ codec; the SITL robot process driven over UDP
 and stopped by its own failsafe; then the headline scenario, the reference experiment (2) on the
 emulated cell: every robot sent to a target at once, final errors from the emulator's ground truth,
-the result table printed and the run recorded and plotted.
+the result table printed and the run recorded and plotted. The cameras' lenses are measured first
+from chessboard views held in front of them, and their poses from the floor targets.
 
     floorloop demo [--trials N] [--out DIR]
 """
@@ -31,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     record = args.out / "experiment2.jsonl"
     print(f"reference experiment (2): all robots at once, {args.trials} trials, then 1 in sequential mode")
     passed, _ = run_experiments(DEFAULT_CELL, single=0, multi=args.trials, sequential=1, robustness=False,
-                                record=record)
+                                record=record, calibration_dir=args.out / "calibration", measure_lenses=True)
     failures += plot.main([str(record), "--out", str(args.out)]) != 0
     failures += not passed
     print("demo passed" if not failures else "demo FAILED")

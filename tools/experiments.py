@@ -30,7 +30,7 @@ from floorloop.host.cell_description import CellDescription
 from floorloop.host.fleet import FleetController, Goal, Mission
 from floorloop.host.recording import Recorder, TrialSummary, summarize
 
-from .cell_session import DEFAULT_CELL, EmulatedCell, emulated_cell, fleet_session, robot_drivers
+from .cell_session import DEFAULT_CELL, EmulatedCell, emulated_cell, fleet_session, measure_intrinsics, robot_drivers
 
 SINGLE_TARGETS = (12, 15, 13)
 MULTI_TARGET_ROWS = ((11, 12, 13), (14, 15, 16))
@@ -63,6 +63,7 @@ class Experiments:
     fleet: FleetController
     sim: EmulatedCell
     recorder: Recorder | None = None
+    opened_mode: str | None = None  # the mode of the recording's part opened while connecting
     trials: dict[str, list[Trial]] = field(default_factory=dict)
     _collisions: int = 0
     _truth_thread: threading.Thread | None = None
@@ -87,8 +88,10 @@ class Experiments:
         return {r["id"]: r for r in self.sim.truth()["robots"]}
 
     def begin(self, mode: str, settings: dict | None = None) -> None:
-        if self.recorder is not None:
+        """A new part of the recording, unless the one opened while connecting is for this mode."""
+        if self.recorder is not None and mode != self.opened_mode:
             record_meta(self.recorder, self.fleet.cell, mode, settings)
+        self.opened_mode = None
         self.trials.setdefault(mode, [])
 
     def measure(self, mode: str, index: int, missions: list[Mission], count: bool = True) -> list[Trial]:
@@ -222,19 +225,27 @@ def print_table(summaries: dict[str, TrialSummary]) -> bool:
 
 
 def run_experiments(cell_file: Path, single: int, multi: int, sequential: int, robustness: bool,
-                    record: Path | None, calibration_dir: Path | None = None) -> tuple[bool, dict[str, TrialSummary]]:
+                    record: Path | None, calibration_dir: Path | None = None,
+                    measure_lenses: bool = False) -> tuple[bool, dict[str, TrialSummary]]:
+    """measure_lenses: first measure the cameras' intrinsics into calibration_dir from chessboard
+    views (as a lab would), then run on them."""
     with emulated_cell(cell_file) as (sim, cell_copy):
         cell = CellDescription.load(cell_copy)
+        if measure_lenses:
+            errors = measure_intrinsics(sim, cell, calibration_dir)
+            print("camera intrinsics measured from held chessboard views: RMS reprojection "
+                  + ", ".join(f"{name} {error:.3f} px" for name, error in errors.items())
+                  + f" (written to {calibration_dir})", flush=True)
         recorder = Recorder(record, overwrite=True) if record else None
-        if recorder is not None:  # connecting and calibrating, recorded as the first experiment's part
-            record_meta(recorder, cell, "single" if single else "sequential" if not multi else "parallel",
-                        {"phase": "connect"})
+        first_mode = "single" if single else "parallel" if multi else "sequential"
+        if recorder is not None:  # connecting and calibrating belong to the first experiment's part
+            record_meta(recorder, cell, first_mode)
         try:
             with fleet_session(cell, sim.session, robot_drivers(cell, sim.endpoints), recorder=recorder,
                                calibration_dir=calibration_dir) as fleet:
                 print(f"emulated cell {cell.name} in its own process (zenoh {sim.endpoint}); "
                       f"{len(fleet.drivers)} robots connected, {len(fleet.perception)} cameras calibrated", flush=True)
-                experiments = Experiments(fleet, sim, recorder)
+                experiments = Experiments(fleet, sim, recorder, opened_mode=first_mode)
                 try:
                     if single:
                         print(f"\n(1) single robot, targets {SINGLE_TARGETS}, {single} trials per robot")
