@@ -79,6 +79,39 @@ class UrEmulator:
                     "yaw_rad": self.config.mount_yaw_rad}}
 
 
+class UrEmulatorProcess:
+    """The emulator in a child process (`python -m floorloop.sim_bridge.ur_emulator`), for clients such as
+    ur_rtde that hold the GIL while they block. Faults go over its stdin as JSON calls."""
+
+    def __init__(self, host: str, *options: str):
+        import json
+        import subprocess
+        import sys
+        self._json = json
+        self.proc = subprocess.Popen([sys.executable, "-m", "floorloop.sim_bridge.ur_emulator", "--host", host, *options],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        if not line:
+            self.proc.wait(timeout=10)
+            raise RuntimeError(f"the UR emulator on {host} did not start (exit code {self.proc.returncode})")
+        self.endpoints = json.loads(line)
+
+    def call(self, name: str, *args):
+        """One of CONTROL_CALLS, e.g. call("protective_stop", "collision"); raises RuntimeError if refused."""
+        self.proc.stdin.write(self._json.dumps({"call": name, "args": list(args)}) + "\n")
+        self.proc.stdin.flush()
+        reply = self._json.loads(self.proc.stdout.readline())
+        if not reply["ok"]:
+            raise RuntimeError(reply["error"])
+        return reply["result"]
+
+    def close(self) -> None:
+        """Closing stdin ends the emulator cleanly."""
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=10)
+
+
 CONTROL_CALLS = ("protective_stop", "emergency_stop", "set_tool_digital_input", "state_dict", "tcp_pose")
 
 

@@ -3,12 +3,9 @@
 ur_rtde hard-codes its ports, so the emulator gets its own loopback address. ur_rtde also holds the GIL
 while it blocks, so the emulator runs in its own process (faults are injected over its stdin).
 """
-import json
 import math
 import socket
 import struct
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -20,31 +17,10 @@ import rtde_io  # noqa: E402
 import rtde_receive  # noqa: E402
 
 from floorloop.sim_bridge.ur_arm import forward_kinematics  # noqa: E402
+from floorloop.sim_bridge.ur_emulator import UrEmulatorProcess  # noqa: E402
 
 HOST = "127.0.0.61"
 TIMEOUT_S = 20.0
-
-
-class EmulatorProcess:
-    """`python -m floorloop.sim_bridge.ur_emulator` with JSON calls on its stdin."""
-
-    def __init__(self, host: str):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "floorloop.sim_bridge.ur_emulator", "--host", host, "--unlock-delay", "0.3",
-             "--brake-release-time", "0.3"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        self.endpoints = json.loads(self.proc.stdout.readline())
-
-    def call(self, name: str, *args):
-        self.proc.stdin.write(json.dumps({"call": name, "args": list(args)}) + "\n")
-        self.proc.stdin.flush()
-        reply = json.loads(self.proc.stdout.readline())
-        assert reply["ok"], reply
-        return reply["result"]
-
-    def close(self) -> None:
-        self.proc.stdin.close()
-        self.proc.wait(timeout=10)
 
 
 def wait_for(condition, what: str, timeout_s: float = TIMEOUT_S):
@@ -59,7 +35,7 @@ def wait_for(condition, what: str, timeout_s: float = TIMEOUT_S):
 
 @pytest.fixture(scope="module")
 def emulator():
-    process = EmulatorProcess(HOST)
+    process = UrEmulatorProcess(HOST, "--unlock-delay", "0.3", "--brake-release-time", "0.3")
     yield process
     process.close()
 
