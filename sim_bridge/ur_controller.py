@@ -324,8 +324,9 @@ class UrController:
 
     def runtime_error(self, text: str) -> None:
         """A URScript runtime error ends the program, as on the real controller."""
-        self.popup = text
-        self._end_program_locked(text)
+        with self.lock:
+            self.popup = text
+            self._end_program_locked(text)
 
     def _end_program_locked(self, reason: str) -> None:
         if self.runtime_state == RUNTIME_STOPPED and self.program is None:
