@@ -178,6 +178,10 @@ def test_servoj_and_servol_track_their_targets_until_servo_stop(control, receive
 def test_kinematics_queries_agree_with_the_model(control, receive):
     q = at_ready(control, receive)
     assert np.allclose(control.getForwardKinematics(), forward_kinematics(q), atol=1e-12)
+    other_q, tcp = [0.1, -1.8, 1.7, -1.5, -1.6, 0.2], [0, 0, 0.1, 0, 0, 0]
+    # (getForwardKinematics(q) alone sends only q for command 44, whose script reads the TCP from
+    # input_double_register_6..11: it gets whatever they last held, so it is not compared here.)
+    assert np.allclose(control.getForwardKinematics(other_q, tcp), forward_kinematics(other_q, tcp), atol=1e-12)
     pose = np.array(receive.getActualTCPPose()) + [0.05, 0.02, -0.03, 0, 0, 0]
     solution = control.getInverseKinematics(pose.tolist())
     assert np.allclose(forward_kinematics(solution), pose, atol=1e-9)
