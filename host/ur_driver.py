@@ -198,10 +198,12 @@ class UrDriver:
 
     # ------------------------------------------------------------------ motion and IO
     def move_joints(self, joints_rad, speed_rad_s: float = 1.05, acceleration_rad_s2: float = 1.4) -> None:
-        self._checked_command("moveJ", lambda c: c.moveJ(list(map(float, joints_rad)), speed_rad_s, acceleration_rad_s2))
+        joints = [float(q) for q in joints_rad]
+        self._checked_command("moveJ", lambda c: c.moveJ(joints, speed_rad_s, acceleration_rad_s2))
 
     def move_linear(self, pose, speed_m_s: float = 0.25, acceleration_m_s2: float = 1.2) -> None:
-        self._checked_command("moveL", lambda c: c.moveL(list(map(float, pose)), speed_m_s, acceleration_m_s2))
+        target = [float(v) for v in pose]
+        self._checked_command("moveL", lambda c: c.moveL(target, speed_m_s, acceleration_m_s2))
 
     def stop(self, deceleration_rad_s2: float = 2.0) -> None:
         """Decelerates any motion to rest (the control script keeps running)."""

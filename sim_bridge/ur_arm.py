@@ -242,9 +242,10 @@ class JointMove(Motion):
         check_joint_positions(self.q_target)
         delta = self.q_target - self.q_start
         self.direction = delta
-        self.profile = Trapezoid(1.0 if np.any(delta) else 0.0,
-                                 min(speed, JOINT_SPEED_LIMIT_RAD_S) / max(float(np.max(np.abs(delta))), 1e-12),
-                                 min(acceleration, JOINT_ACCELERATION_LIMIT_RAD_S2) / max(float(np.max(np.abs(delta))), 1e-12))
+        # One path parameter s in [0, 1]; the joint with the longest travel sets its limits.
+        longest = max(float(np.max(np.abs(delta))), 1e-12)
+        self.profile = Trapezoid(1.0 if np.any(delta) else 0.0, min(speed, JOINT_SPEED_LIMIT_RAD_S) / longest,
+                                 min(acceleration, JOINT_ACCELERATION_LIMIT_RAD_S2) / longest)
         self.t = 0.0
 
     @property
@@ -271,7 +272,8 @@ class LinearMove(Motion):
         length = float(np.linalg.norm(self.delta_pos))
         angle = float(np.linalg.norm(self.delta_rotvec))
         # One path parameter s in [0, 1]; the slower of translation and rotation sets its limits.
-        speed_s = min(min(speed, TOOL_SPEED_LIMIT_M_S) / max(length, 1e-12), TOOL_ROTATION_SPEED_RAD_S / max(angle, 1e-12))
+        speed_s = min(min(speed, TOOL_SPEED_LIMIT_M_S) / max(length, 1e-12),
+                      TOOL_ROTATION_SPEED_RAD_S / max(angle, 1e-12))
         accel_s = min(min(acceleration, TOOL_ACCELERATION_LIMIT_M_S2) / max(length, 1e-12),
                       TOOL_ROTATION_ACCELERATION_RAD_S2 / max(angle, 1e-12))
         self.profile = Trapezoid(1.0 if length > 1e-9 or angle > 1e-9 else 0.0, speed_s, accel_s)
@@ -317,7 +319,8 @@ class SpeedL(Motion):
         self.twist = np.zeros(6) if twist_now is None else np.asarray(twist_now, dtype=float)
 
     def step(self, q, qd, dt):
-        self.twist = self.twist + np.clip(self.twist_target - self.twist, -self.acceleration * dt, self.acceleration * dt)
+        step = self.acceleration * dt
+        self.twist = self.twist + np.clip(self.twist_target - self.twist, -step, step)
         qd_new = np.linalg.lstsq(jacobian(q, self.tcp_offset), self.twist, rcond=None)[0]
         if np.any(np.abs(qd_new) > JOINT_SPEED_LIMIT_RAD_S * 1.0001):
             raise MotionFault("joint speed limit (singularity) during speedL")
@@ -374,7 +377,8 @@ def limit_joint_speed(q_old, q_new, dt) -> np.ndarray:
 @dataclass
 class UrArm:
     """Joint state, the TCP offset and a queue of motions. step(dt_s) advances it."""
-    q: np.ndarray = field(default_factory=lambda: np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0]))
+    q: np.ndarray = field(default_factory=lambda: np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2,
+                                                            -math.pi / 2, 0.0]))
     tcp_offset: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
     def __post_init__(self):
@@ -383,7 +387,7 @@ class UrArm:
         self.qdd = np.zeros(6)
         self.tcp_speed = np.zeros(6)
         self.motion: Motion | None = None
-        self.queue: list[Motion | callable] = []
+        self.queue: list = []       # callables that build the next Motion from the joints it starts at
 
     # -- state
     def tcp_pose(self) -> np.ndarray:
@@ -423,7 +427,8 @@ class UrArm:
             self.motion.twist_target = np.asarray(twist_target, dtype=float)
             self.motion.acceleration = min(acceleration, TOOL_ACCELERATION_LIMIT_M_S2)
         else:
-            self.start(SpeedL(twist_target, acceleration, self.tcp_offset, twist_now=jacobian(self.q, self.tcp_offset) @ self.qd))
+            twist_now = jacobian(self.q, self.tcp_offset) @ self.qd
+            self.start(SpeedL(twist_target, acceleration, self.tcp_offset, twist_now=twist_now))
 
     def servo_joints(self, q_target, time_s: float) -> None:
         if isinstance(self.motion, Servo):

@@ -157,8 +157,8 @@ class RtdeControlProgram:
             if cmd == MOVEJ:
                 self._start_motion(lambda: arm.move_joints(target, speed, accel), asynchronous)
             elif cmd == MOVEJ_IK:
-                self._start_motion(lambda: arm.move_joints(inverse_kinematics(target, arm.q, arm.tcp_offset), speed, accel),
-                                   asynchronous)
+                self._start_motion(lambda: arm.move_joints(inverse_kinematics(target, arm.q, arm.tcp_offset),
+                                                           speed, accel), asynchronous)
             elif cmd == MOVEL:
                 self._start_motion(lambda: arm.move_linear(target, speed, accel), asynchronous)
             else:

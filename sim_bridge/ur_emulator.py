@@ -88,8 +88,8 @@ class UrEmulatorProcess:
         import subprocess
         import sys
         self._json = json
-        self.proc = subprocess.Popen([sys.executable, "-m", "floorloop.sim_bridge.ur_emulator", "--host", host, *options],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        command = [sys.executable, "-m", "floorloop.sim_bridge.ur_emulator", "--host", host, *options]
+        self.proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline()
         if not line:
             self.proc.wait(timeout=10)

@@ -57,7 +57,8 @@ class TcpServer:
                 return
             with self.clients_lock:
                 self.clients.add(sock)
-            threading.Thread(target=self._serve, args=(sock, address), name=f"ur-{self.name}-client", daemon=True).start()
+            threading.Thread(target=self._serve, args=(sock, address), name=f"ur-{self.name}-client",
+                             daemon=True).start()
 
     def _serve(self, sock: socket.socket, address) -> None:
         try:

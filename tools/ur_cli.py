@@ -17,7 +17,8 @@ def _status_text(status) -> str:
         f"safety mode    {status.safety_mode}",
         f"program        {'running' if status.program_running else 'stopped'}",
         f"joints (deg)   {joints}",
-        f"TCP (m, rad)   x {pose[0]:.4f} y {pose[1]:.4f} z {pose[2]:.4f}  rx {pose[3]:.4f} ry {pose[4]:.4f} rz {pose[5]:.4f}",
+        f"TCP (m, rad)   x {pose[0]:.4f} y {pose[1]:.4f} z {pose[2]:.4f}  "
+        f"rx {pose[3]:.4f} ry {pose[4]:.4f} rz {pose[5]:.4f}",
         f"tool outputs   {int(status.tool_outputs[0])} {int(status.tool_outputs[1])}   tool inputs "
         f"{int(status.tool_inputs[0])} {int(status.tool_inputs[1])}",
     ])
