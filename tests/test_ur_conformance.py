@@ -217,6 +217,15 @@ def test_digital_and_tool_outputs_and_tool_inputs(emulator, io, receive):
     assert io.setSpeedSlider(1.0)
 
 
+def test_custom_script_function_runs_and_the_control_script_comes_back(control, receive, io):
+    """sendCustomScriptFunction: stop the control script, run a `def` program that signals done, re-upload."""
+    assert control.sendCustomScriptFunction("VACUUM_ON", "set_tool_digital_out(0, True)\nsleep(0.05)")
+    wait_for(lambda: receive.getDigitalOutState(16), "the custom program's output")
+    wait_for(control.isProgramRunning, "the control script back")
+    assert control.moveJ(READY_Q)
+    assert io.setToolDigitalOut(0, False)
+
+
 def test_a_second_control_client_gets_in_use(control):
     with pytest.raises(RuntimeError, match="in use"):
         rtde_control.RTDEControlInterface(HOST)
