@@ -375,12 +375,6 @@ class UrController:
                 raise ValueError(f"no tool digital input {index}")
             self.digital_inputs = (self.digital_inputs & ~(1 << bit)) | (int(value) << bit)
 
-    def set_digital_input(self, bit: int, value: bool) -> None:
-        with self.lock:
-            if not 0 <= bit < 18:
-                raise ValueError(f"no digital input {bit}")
-            self.digital_inputs = (self.digital_inputs & ~(1 << bit)) | (int(value) << bit)
-
     def set_payload(self, mass_kg: float, cog_m) -> None:
         self.payload_kg, self.payload_cog = float(mass_kg), [float(v) for v in cog_m]
 
@@ -501,6 +495,8 @@ class UrController:
                 "tool_outputs": [bool(self.digital_outputs >> b & 1) for b in TOOL_OUTPUT_BITS],
                 "tool_inputs": [bool(self.digital_inputs >> b & 1) for b in TOOL_OUTPUT_BITS],
                 "payload_kg": self.payload_kg, "speed_slider": self.speed_slider, "popup": self.popup,
+                "events": [{"time_s": e.time_s, "kind": e.kind, "text": e.text} for e in self.events[-10:]],
+                "cycle_overruns": self.overruns,
             }
 
 

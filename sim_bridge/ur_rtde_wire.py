@@ -11,7 +11,6 @@ MAX_PACKET_SIZE = 4096   # larger than any packet a client needs (a 2048-byte na
 
 REQUEST_PROTOCOL_VERSION = ord("V")
 GET_URCONTROL_VERSION = ord("v")
-TEXT_MESSAGE = ord("M")
 DATA_PACKAGE = ord("U")
 CONTROL_PACKAGE_SETUP_OUTPUTS = ord("O")
 CONTROL_PACKAGE_SETUP_INPUTS = ord("I")
@@ -120,12 +119,6 @@ def parse_names(payload: bytes) -> list[str]:
 
 def packet(packet_type: int, payload: bytes = b"") -> bytes:
     return HEADER.pack(HEADER.size + len(payload), packet_type) + payload
-
-
-def text_message(message: str, source: str, level: int) -> bytes:
-    """TEXT_MESSAGE (v2) with its length-prefixed strings; used for protocol errors outside setup."""
-    msg, src = message.encode()[:255], source.encode()[:255]
-    return packet(TEXT_MESSAGE, bytes([len(msg)]) + msg + bytes([len(src)]) + src + bytes([level]))
 
 
 class PacketReader:
