@@ -36,6 +36,10 @@ RUNTIME_STOPPED, RUNTIME_PLAYING, RUNTIME_PAUSED = 1, 2, 4
 JOINT_MODE_RUNNING, JOINT_MODE_POWER_OFF = 253, 239
 
 TOOL_OUTPUT_BITS = (16, 17)
+_REGISTER_NAMES = tuple(tuple(f"{kind}_register_{i}" for i in range(48))
+                        for kind in ("output_int", "output_double", "input_int", "input_double"))
+_OUTPUT_BIT_NAMES = tuple(f"output_bit_register_{i}" for i in range(128))
+_INPUT_BIT_NAMES = tuple(f"input_bit_register_{i}" for i in range(128))
 
 
 @dataclass
@@ -105,12 +109,12 @@ class UrController:
         self.events: list[ControllerEvent] = []
         self.tool_output_observers: list = []
         self._pending_tool_notifications: list[tuple[int, bool]] = []
-        self._snapshot: dict = {}
+        self._snapshot: dict | None = None
+        self._pose_cache: tuple = (None, None, None)
+        self._bits_cache: tuple = (None, {})
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
         self.overruns = 0
-        with self.lock:
-            self._publish_locked()
 
     # ------------------------------------------------------------------ real time
     def start(self) -> None:
@@ -149,7 +153,7 @@ class UrController:
                 self.arm.step(self.period_s)
             except MotionFault as fault:
                 self._protective_stop_locked(str(fault))
-            self._publish_locked()
+            self._snapshot = None      # built on the next snapshot() call: none at all without clients
             notifications, self._pending_tool_notifications = self._pending_tool_notifications, []
         for index, value in notifications:
             for observer in list(self.tool_output_observers):
@@ -431,13 +435,19 @@ class UrController:
     def snapshot(self) -> dict:
         """The latest cycle's RTDE output values by name (a shared dict: do not modify)."""
         with self.lock:
+            if self._snapshot is None:
+                self._publish_locked()
             return self._snapshot
 
     def _publish_locked(self) -> None:
         arm = self.arm
         powered = self.robot_mode in (ROBOT_MODE_POWER_ON, ROBOT_MODE_IDLE, ROBOT_MODE_RUNNING)
         q, qd, qdd = tuple(arm.q), tuple(arm.qd), tuple(arm.qdd)
-        tcp = tuple(arm.tcp_pose())
+        # Forward kinematics only when the joints or the TCP moved (most cycles of an idle arm).
+        pose_key = q + tuple(arm.tcp_offset)
+        if self._pose_cache[0] != pose_key:
+            self._pose_cache = (pose_key, tuple(arm.tcp_pose()), tuple(_elbow_position(arm.q)))
+        tcp, elbow = self._pose_cache[1], self._pose_cache[2]
         tcp_speed = tuple(arm.tcp_speed)
         zeros6 = (0.0,) * 6
         digital_in = self.digital_inputs
@@ -456,7 +466,7 @@ class UrController:
             "actual_robot_current": 0.5 if powered else 0.0,
             "actual_joint_voltage": (48.0 if powered else 0.0,) * 6,
             "actual_digital_output_bits": self.digital_outputs, "runtime_state": self.runtime_state,
-            "elbow_position": tuple(_elbow_position(arm.q)), "elbow_velocity": (0.0, 0.0, 0.0),
+            "elbow_position": elbow, "elbow_velocity": (0.0, 0.0, 0.0),
             "robot_status_bits": int(powered) | int(self.runtime_state == RUNTIME_PLAYING) << 1,
             "safety_status_bits": self.safety_status_bits(), "analog_io_types": 0,
             "standard_analog_input0": self.analog_inputs[0], "standard_analog_input1": self.analog_inputs[1],
@@ -471,14 +481,13 @@ class UrController:
             "output_bit_registers0_to_31": self.out_bits & 0xFFFFFFFF,
             "output_bit_registers32_to_63": self.out_bits >> 32 & 0xFFFFFFFF,
         }
-        for i in range(48):
-            snap[f"output_int_register_{i}"] = self.out_int[i]
-            snap[f"output_double_register_{i}"] = self.out_double[i]
-            snap[f"input_int_register_{i}"] = self.in_int[i]
-            snap[f"input_double_register_{i}"] = self.in_double[i]
-        for i in range(128):
-            snap[f"output_bit_register_{i}"] = bool(self.out_bits >> i & 1)
-            snap[f"input_bit_register_{i}"] = bool(self.in_bits >> i & 1)
+        for names, values in zip(_REGISTER_NAMES, (self.out_int, self.out_double, self.in_int, self.in_double)):
+            snap.update(zip(names, values))
+        if self._bits_cache[0] != (self.out_bits, self.in_bits):
+            bits = {name: bool(self.out_bits >> i & 1) for i, name in enumerate(_OUTPUT_BIT_NAMES)}
+            bits.update({name: bool(self.in_bits >> i & 1) for i, name in enumerate(_INPUT_BIT_NAMES)})
+            self._bits_cache = ((self.out_bits, self.in_bits), bits)
+        snap.update(self._bits_cache[1])
         self._snapshot = snap
 
     def state_dict(self) -> dict:
