@@ -347,6 +347,67 @@ class Servo(Motion):
         return q_new, (q_new - q) / dt
 
 
+def _slerp(rot_a: np.ndarray, rot_b: np.ndarray, fraction: float) -> np.ndarray:
+    return rotvec_to_matrix(fraction * matrix_to_rotvec(rot_b @ rot_a.T)) @ rot_a
+
+
+class BlendedLinearPath(Motion):
+    """moveL through waypoints without stopping: straight lines, each corner rounded within its blend radius
+    (a quadratic Bezier from the point r before the waypoint to the point r after it), at one trapezoidal
+    tool-speed profile over the whole length. The radius shrinks to half the shorter neighbouring segment."""
+    SAMPLE_SPACING_M = 0.0005
+
+    def __init__(self, q_start, waypoints, speed: float, acceleration: float, tcp_offset):
+        """waypoints: (pose, blend radius) pairs; the last one's radius is ignored."""
+        self.tcp_offset = np.asarray(tcp_offset, dtype=float)
+        frames = [pose_to_matrix(forward_kinematics(q_start, self.tcp_offset))]
+        frames += [pose_to_matrix(pose) for pose, _ in waypoints]
+        points, rotations = [f[:3, 3] for f in frames], [f[:3, :3] for f in frames]
+        lengths = [float(np.linalg.norm(b - a)) for a, b in zip(points, points[1:])]
+        if min(lengths) < 1e-6:
+            raise MotionFault("a blended path needs every segment to move the TCP")
+        cuts = [0.0] + [min(blend, lengths[i - 1] / 2, lengths[i] / 2) for i, (_, blend) in
+                        enumerate(waypoints[:-1], start=1)] + [0.0]
+        samples: list[tuple[np.ndarray, np.ndarray]] = []
+        for i, length in enumerate(lengths):
+            first, last = cuts[i] / length, 1 - cuts[i + 1] / length
+            count = max(2, int(math.ceil((last - first) * length / self.SAMPLE_SPACING_M)) + 1)
+            for f in np.linspace(first, last, count)[1 if samples else 0:]:
+                samples.append((points[i] + f * (points[i + 1] - points[i]), _slerp(rotations[i], rotations[i + 1], f)))
+            if cuts[i + 1] > 0:
+                corner = points[i + 1]
+                after = cuts[i + 1] / lengths[i + 1]
+                end = (corner + after * (points[i + 2] - corner), _slerp(rotations[i + 1], rotations[i + 2], after))
+                start_pos, start_rot = samples[-1]
+                count = max(3, int(math.ceil(2 * cuts[i + 1] / self.SAMPLE_SPACING_M)) + 1)
+                for t in np.linspace(0, 1, count)[1:]:
+                    position = (1 - t) ** 2 * start_pos + 2 * (1 - t) * t * corner + t * t * end[0]
+                    samples.append((position, _slerp(start_rot, end[1], t)))
+        self.positions = np.array([p for p, _ in samples])
+        self.rotations = [r for _, r in samples]
+        self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.positions, axis=0), axis=1))])
+        self.profile = Trapezoid(float(self.arc[-1]), min(speed, TOOL_SPEED_LIMIT_M_S),
+                                 min(acceleration, TOOL_ACCELERATION_LIMIT_M_S2))
+        self.q_goal = inverse_kinematics(waypoints[-1][0], q_start, self.tcp_offset)
+        self.t = 0.0
+
+    def pose_at(self, distance: float) -> np.ndarray:
+        i = int(np.clip(np.searchsorted(self.arc, distance) - 1, 0, len(self.arc) - 2))
+        span = self.arc[i + 1] - self.arc[i]
+        f = 0.0 if span <= 0 else (distance - self.arc[i]) / span
+        t = np.eye(4)
+        t[:3, 3] = self.positions[i] + f * (self.positions[i + 1] - self.positions[i])
+        t[:3, :3] = _slerp(self.rotations[i], self.rotations[i + 1], f)
+        return matrix_to_pose(t)
+
+    def step(self, q, qd, dt):
+        self.t += dt
+        distance, _ = self.profile.at(self.t)
+        self.done = self.t >= self.profile.duration
+        q_new = self.q_goal if self.done else inverse_kinematics(self.pose_at(distance), q, self.tcp_offset)
+        return q_new, limit_joint_speed(q, q_new, dt)
+
+
 class Stop(Motion):
     """stopJ/stopL/speedStop/servoStop: the current joint velocity scales down to zero in a straight line."""
 

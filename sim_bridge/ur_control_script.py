@@ -12,8 +12,9 @@ import re
 
 import numpy as np
 
-from floorloop.sim_bridge.ur_arm import (JointMove, LinearMove, MotionFault, UnreachableError, forward_kinematics,
-                                         inverse_kinematics, inverse_kinematics_all, JOINT_POSITION_LIMIT_RAD)
+from floorloop.sim_bridge.ur_arm import (JOINT_POSITION_LIMIT_RAD, BlendedLinearPath, JointMove, LinearMove,
+                                         MotionFault, UnreachableError, forward_kinematics, inverse_kinematics,
+                                         inverse_kinematics_all)
 
 log = logging.getLogger(__name__)
 
@@ -165,7 +166,7 @@ class RtdeControlProgram:
                 self._start_motion(lambda: arm.move_linear(forward_kinematics(target, arm.tcp_offset), speed, accel),
                                    asynchronous)
         elif cmd == MOVE_PATH:
-            self._start_motion(lambda: arm.move_path([self._path_segment(move) for move in self.path]), asynchronous)
+            self._start_motion(lambda: arm.move_path(self._path_motions()), asynchronous)
         elif cmd == SPEEDJ:
             self._guard(lambda: arm.speed_joints(self._doubles(0, 6), self._doubles(6, 1)[0]))
         elif cmd == SPEEDL:
@@ -236,6 +237,20 @@ class RtdeControlProgram:
             command()
         except (MotionFault, UnreachableError) as fault:
             self.ctrl.protective_stop(str(fault))
+
+    def _path_motions(self) -> list:
+        """Linear paths with blend radii run as one blended motion; anything else as consecutive moves."""
+        tcp = self.ctrl.arm.tcp_offset
+        waypoints = [(values if is_pose else forward_kinematics(values, tcp), blend)
+                     for _, is_pose, values, _, _, blend in self.path]
+        positions = [self.ctrl.arm.tcp_pose()[:3]] + [pose[:3] for pose, _ in waypoints]
+        moves_tcp = all(np.linalg.norm(b - a) > 1e-6 for a, b in zip(positions, positions[1:]))
+        linear = all(kind in ("movel", "movep") for kind, *_ in self.path)
+        if self.path and linear and moves_tcp and any(blend > 0 for *_, blend in self.path[:-1]):
+            speed = min(speed for _, _, _, _, speed, _ in self.path)
+            accel = min(accel for _, _, _, accel, _, _ in self.path)
+            return [lambda q_start: BlendedLinearPath(q_start, waypoints, speed, accel, tcp)]
+        return [self._path_segment(move) for move in self.path]
 
     def _path_segment(self, move):
         kind, is_pose, values, accel, speed, _blend = move

@@ -126,6 +126,9 @@ def test_move_paths_visit_every_waypoint(control, receive):
     waypoints = [start + [0.05, 0, 0, 0, 0, 0], start + [0.05, 0.05, 0, 0, 0, 0], start + [0, 0.05, -0.05, 0, 0, 0]]
     assert control.moveL([list(w) + [0.25, 1.2, 0.0] for w in waypoints])
     assert np.allclose(receive.getActualTCPPose()[:3], waypoints[-1][:3], atol=1e-6)
+    back = [list(w) + [0.25, 1.2, 0.02] for w in reversed(waypoints[:-1])] + [list(start) + [0.25, 1.2, 0.0]]
+    assert control.moveL(back)
+    assert np.allclose(receive.getActualTCPPose(), start, atol=1e-6)      # blended through, ends on the target
     joint_path = [READY_Q[:1] + [-1.8] + READY_Q[2:], [0.3] + READY_Q[1:]]
     assert control.moveJ([q + [1.0, 2.0, 0.0] for q in joint_path])
     assert np.allclose(receive.getActualQ(), joint_path[-1], atol=1e-9)

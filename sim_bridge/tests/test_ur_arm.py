@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from floorloop.sim_bridge.ur_arm import (DH_A, DH_D, JOINT_SPEED_LIMIT_RAD_S, MotionFault, Trapezoid, UnreachableError,
-                                         UrArm, forward_kinematics, inverse_kinematics, inverse_kinematics_all,
+from floorloop.sim_bridge.ur_arm import (DH_A, DH_D, JOINT_SPEED_LIMIT_RAD_S, BlendedLinearPath, MotionFault,
+                                         Trapezoid, UnreachableError, UrArm, forward_kinematics, inverse_kinematics, inverse_kinematics_all,
                                          jacobian, pose_to_matrix, rotvec_to_matrix)
 
 D1, A2, A3, D4, D5, D6 = DH_D[0], DH_A[1], DH_A[2], DH_D[3], DH_D[4], DH_D[5]
@@ -140,6 +140,24 @@ def test_linear_move_keeps_the_tcp_on_the_line_within_tool_limits():
     speeds = np.linalg.norm(np.diff(positions, axis=0), axis=1) / DT
     assert speeds.max() <= 0.25 + 1e-6
     assert np.allclose(arm.tcp_pose(), target, atol=1e-9)
+
+
+def test_a_blended_path_rounds_the_corner_within_its_radius_without_stopping():
+    arm = UrArm(q=np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0]))
+    start = arm.tcp_pose()
+    corner, end = start + [0.1, 0, 0, 0, 0, 0], start + [0.1, 0.1, 0, 0, 0, 0.3]
+    arm.start(BlendedLinearPath(arm.q, [(corner, 0.02), (end, 0.0)], 0.25, 1.2, arm.tcp_offset))
+    positions, speeds = [], []
+    while arm.moving:
+        arm.step(DT)
+        positions.append(arm.tcp_pose()[:3])
+        speeds.append(np.linalg.norm(arm.tcp_speed[:3]))
+    closest_mm = 1000 * np.min(np.linalg.norm(np.array(positions) - corner[:3], axis=1))
+    # A quadratic blend over +-20 mm of a right angle passes 7.07 mm from the corner.
+    assert closest_mm == pytest.approx(1000 * 0.02 / math.sqrt(2) / 2, abs=0.05)
+    ramp_steps = int(0.25 / 1.2 / DT)
+    assert min(speeds[ramp_steps:-ramp_steps]) > 0.24 and max(speeds) <= 0.25 + 1e-6   # never stops at the corner
+    assert np.allclose(pose_to_matrix(arm.tcp_pose()), pose_to_matrix(end), atol=1e-9)
 
 
 def test_speedj_ramps_at_the_acceleration_and_stopj_brings_it_to_rest():
