@@ -1,6 +1,10 @@
 """floorloop sim: start the emulated cell and print its endpoints; Ctrl-C stops it.
 
     floorloop sim [CELL] [--json] [--clock realtime|lockstep] [--speed F] [--faults FILE] [--ports cell|any]
+                  [--no-cameras] [--no-manipulator]
+
+Besides the robots and cameras it starts the cell's mobile manipulator and stations (MiR, UR5e, gripper,
+workstations: sim_bridge/manipulator.py) in a process of their own, and prints their endpoints too.
 
 A fault script is TOML: [[fault]] entries with at_s, kind and robot_id (camera for camera faults),
 plus the kind's fields (see World.inject_fault), e.g.
@@ -11,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import subprocess
 import sys
 import threading
 import tomllib
@@ -43,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--faults", help="a fault script (TOML)")
     parser.add_argument("--no-cameras", action="store_true", help="do not render the cameras")
     parser.add_argument("--ports", choices=("cell", "any"), default="cell",
-                        help="robot UDP ports from the cell, or any free loopback ports")
+                        help="device ports from the cell, or any free loopback ports")
+    parser.add_argument("--no-manipulator", action="store_true",
+                        help="do not emulate the MiR, the UR5e, the gripper and the stations")
     args = parser.parse_args(argv)
     try:
         cell = load_cell(args.cell)
@@ -61,6 +68,21 @@ def main(argv: list[str] | None = None) -> int:
     # emulated cell need them as a deployment's hosts need the secrets file.
     endpoints = {**runner.endpoints(), "zenoh": list(cell.sim.zenoh_listen),
                  "robot_keys": {str(r.id): cell.sim_robot_key(r.id).hex() for r in cell.robots}}
+    manipulator = None
+    if not args.no_manipulator:
+        # Its own process: the UR controller's 500 Hz must not share an interpreter with the robots.
+        manipulator = subprocess.Popen(
+            [sys.executable, "-m", "floorloop.sim_bridge.manipulator", args.cell, "--ports", args.ports,
+             "--name", Path(args.cell).stem] + [arg for e in cell.sim.zenoh_listen for arg in ("--zenoh", e)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        line = manipulator.stdout.readline()
+        if not line:
+            print(f"floorloop sim: the manipulator emulator exited with {manipulator.wait()}", file=sys.stderr)
+            runner.stop()
+            world.close()
+            session.close()
+            return 1
+        endpoints["manipulator"] = json.loads(line)
     if args.json:
         print(json.dumps(endpoints), flush=True)
     else:
@@ -71,6 +93,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  state {endpoints['state_key']}, events {endpoints['events_key']}, control {endpoints['control_key']}")
         for name, key in endpoints["cameras"].items():
             print(f"  camera {name}: {key}")
+        devices = endpoints.get("manipulator") or {}
+        if devices:
+            print(f"  MiR: REST {devices['mir_rest']} (user {devices['mir_user']}, password {devices['mir_password']}), "
+                  f"Modbus TCP {devices['mir_modbus']}")
+            print(f"  UR5e: {devices['ur_host']} (RTDE 30004, dashboard 29999, scripts 30001-30003)")
+            print(f"  Robotiq 2F-85: Modbus RTU on {devices['gripper_serial']}, URCap socket {devices['gripper_urcap']}")
+            for name, address in devices["stations"].items():
+                print(f"  station {name}: Modbus TCP {address}")
         print("Ctrl-C stops it.", flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -79,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     while not stop.wait(0.2):  # a timed wait, so the signal handler always gets to run
         pass
     runner.stop()
+    if manipulator is not None:
+        manipulator.stdin.close()
+        try:
+            manipulator.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            manipulator.kill()
     world.close()
     session.close()
     return 0

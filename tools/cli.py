@@ -16,6 +16,7 @@ COMMANDS = {
     "run": ("floorloop.tools.run", "the host controller of a cell (real, or --sim): send robots to targets, stop"),
     "experiments": ("floorloop.tools.experiments", "the reference experiments on the emulated cell, against ground truth"),
     "plot": ("floorloop.tools.plot", "draw a recorded run: trajectories, error charts (PNG)"),
+    "ur": ("floorloop.tools.ur_cli", "a UR arm over ur_rtde: status, power on/off, movej, movel, tool, stop, unlock"),
     "mir": ("floorloop.tools.mir_cli", "a MiR base over REST: status, missions, queue, move, dock, pause, continue, clear-error"),
     "gripper": ("floorloop.tools.gripper_cli", "a Robotiq 2F-85 over Modbus RTU: status, activate, open, close, move"),
     "station": ("floorloop.tools.station_cli", "a workstation over Modbus TCP: status, start a job"),

@@ -1,0 +1,139 @@
+"""The emulated cell's mobile manipulator and stations as `floorloop sim` serves them, driven only
+through their real interfaces by the host's drivers: the MiR over REST, the UR5e over ur_rtde, the
+gripper over Modbus RTU on its pseudo-terminal, the stations over Modbus TCP. The world couples
+them: the arm rides on the base, the charger's contacts close when the base docks, the vacuum tool
+on the arm's tool output reports a part on its tool input. Positions are checked against the
+emulator's ground truth (its state on zenoh)."""
+import json
+import math
+import subprocess
+import sys
+import time
+
+import pytest
+import zenoh
+
+from floorloop.host.gripper_driver import RobotiqGripperDriver
+from floorloop.host.mir_driver import MirClient
+from floorloop.host.station_driver import ChargerDriver, connect_station
+from floorloop.host.ur_driver import UrDriver
+from floorloop.sim_bridge.runner import zenoh_config
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    """`floorloop sim` with free ports, cameras off (not needed here), and a host zenoh session."""
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    cell_file = tmp_path_factory.mktemp("cell") / "mcell.toml"
+    from floorloop.sim_bridge.cell import DEFAULT_CELL
+    cell_file.write_text(DEFAULT_CELL.read_text().replace('zenoh_listen = ["tcp/127.0.0.1:7447"]',
+                                                          f'zenoh_listen = ["{endpoint}"]'))
+    sim = subprocess.Popen([sys.executable, "-m", "floorloop.tools.cli", "sim", str(cell_file), "--json",
+                            "--ports", "any", "--no-cameras", "--clock", "realtime"], stdout=subprocess.PIPE, text=True)
+    endpoints = json.loads(sim.stdout.readline())
+    session = zenoh.open(zenoh_config(connect=[endpoint]))
+    yield endpoints["manipulator"], session
+    session.close()
+    sim.terminate()
+    sim.wait(timeout=30)
+
+
+def truth(session) -> dict:
+    for reply in session.get("floorloop/mcell/sim/manipulator/control/state", timeout=5.0):
+        return json.loads(reply.ok.payload.to_bytes())
+    raise AssertionError("no manipulator state")
+
+
+def fault(session, payload: dict) -> None:
+    for reply in session.get("floorloop/mcell/sim/manipulator/control/fault", payload=json.dumps(payload), timeout=5.0):
+        assert json.loads(reply.ok.payload.to_bytes())["ok"]
+        return
+    raise AssertionError("no answer to the fault")
+
+
+def test_the_mir_drives_to_a_station_and_carries_the_arm(cell):
+    devices, session = cell
+    mir = MirClient(devices["mir_rest"], devices["mir_user"], devices["mir_password"])
+    ur = UrDriver(devices["ur_host"])
+    ur.connect()
+    try:
+        arm_before = truth(session)["ur"]["tcp_pose_world"]
+        entry = mir.move_to("Printer")
+        assert entry.finished_ok
+        state = truth(session)
+        printer = mir.position_by_name("Printer")
+        error_m = math.hypot(state["mir"]["x_m"] - printer.x_m, state["mir"]["y_m"] - printer.y_m)
+        moved = [a - b for a, b in zip(state["ur"]["tcp_pose_world"][:2], arm_before[:2])]
+        base_moved = (state["mir"]["x_m"] - 8.0, state["mir"]["y_m"] - 1.5)
+        print(f"MiR at the printer {error_m * 1000:.1f} mm from the position (ground truth); the arm's TCP moved "
+              f"({moved[0]:.3f}, {moved[1]:.3f}) m in the world with it")
+        assert error_m < 0.1
+        assert math.hypot(*moved) > 4.0 and abs(math.hypot(*moved) - math.hypot(*base_moved)) < 1.0
+        status = ur.status()
+        assert status.tcp_pose == pytest.approx(truth(session)["ur"]["tcp_pose"], abs=1e-4)  # RTDE = the model
+    finally:
+        ur.close()
+
+
+def test_docking_closes_the_chargers_contacts_and_charges(cell):
+    devices, session = cell
+    mir = MirClient(devices["mir_rest"], devices["mir_user"], devices["mir_password"])
+    host, _, port = devices["stations"]["charger"].rpartition(":")
+    charger = connect_station(host, int(port))
+    assert isinstance(charger, ChargerDriver)
+    assert not charger.status().robot_on_contacts
+    mir.dock_and_charge("Charger")  # returns once charging has begun
+    assert truth(session)["mir"]["docked_at"] == "Charger"
+    deadline = time.monotonic() + 20
+    while not charger.status().robot_on_contacts and time.monotonic() < deadline:
+        time.sleep(0.1)
+    before = truth(session)["mir"]["battery_percent"]  # the world's battery, not the REST API's rounding
+    time.sleep(3.0)
+    after = truth(session)["mir"]["battery_percent"]
+    print(f"docked: charger contacts {charger.status().robot_on_contacts}, battery {before:.4f} -> {after:.4f} % "
+          f"in 3 s; REST says {mir.status().battery_percent} %, state {mir.status().state_text!r}")
+    assert charger.status().robot_on_contacts
+    assert after > before
+
+
+def test_the_vacuum_tool_reports_a_part_on_the_arms_tool_input(cell):
+    devices, session = cell
+    fault(session, {"kind": "vacuum_part", "part": "name-tag-1"})
+    ur = UrDriver(devices["ur_host"])
+    ur.connect()
+    try:
+        ur.set_tool_output(0, True)
+        deadline = time.monotonic() + 10
+        while not ur.status().tool_inputs[0] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ur.status().tool_inputs[0]
+        assert truth(session)["vacuum"]["attached_part"] == "name-tag-1"
+        ur.set_tool_output(0, False)
+    finally:
+        ur.close()
+
+
+def test_the_gripper_on_its_serial_port(cell):
+    devices, session = cell
+    gripper = RobotiqGripperDriver(devices["gripper_serial"])
+    gripper.connect()
+    try:
+        gripper.activate()
+        fault(session, {"kind": "gripper_object", "width_m": 0.04})
+        status = gripper.close()
+        print(f"gripper closed on a 40 mm part: reports {status.width_m * 1000:.2f} mm, object {status.object_state.name}")
+        assert status.object_detected and status.width_m == pytest.approx(0.04, abs=0.001)
+    finally:
+        gripper.disconnect()
+
+
+def test_bad_fault_queries_get_an_error_and_the_devices_run_on(cell):
+    devices, session = cell
+    for payload in (b"not json", json.dumps({"kind": "meteor"}), json.dumps({"kind": "station_fault"})):
+        for reply in session.get("floorloop/mcell/sim/manipulator/control/fault", payload=payload, timeout=5.0):
+            answer = json.loads(reply.ok.payload.to_bytes())
+            assert not answer["ok"] and answer["error"]
+    assert MirClient(devices["mir_rest"], devices["mir_user"], devices["mir_password"]).status().state_id in (3, 4, 5)
