@@ -27,8 +27,7 @@ import json
 import math
 import sys
 import time
-import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -39,42 +38,11 @@ from floorloop.host.calibration import (DEFAULT_SQUARE_M, DEFAULT_SQUARES, Calib
                                         solve_pose_from_floor_chessboard, solve_pose_from_floor_markers)
 from floorloop.host.camera_overlap import feature_cross_check, marker_agreement, pairwise_overlaps
 from floorloop.host.camera_source import IMAGE_SUFFIXES, ZenohCameraSource
+from floorloop.host.cell_description import CellDescription, CellFileError
 from floorloop.host.localization import detect_markers, make_detector
 
 DEFAULT_CELL = Path(__file__).resolve().parents[1] / "cells" / "default.toml"
 ZENOH_WAIT_S = 15.0
-
-
-@dataclass(frozen=True)
-class CellGeometry:
-    """What calibration needs of a cell file."""
-    arena: tuple[float, float, float, float]  # x_min, x_max, y_min, y_max
-    targets: dict[int, tuple[float, float]]
-    floor_marker_size_m: float
-    dictionary: str
-    robot_ids: set[int]
-    plate_height_m: float
-    camera_yaw_rad: dict[str, float]
-    chessboard: tuple[float, float, float] | None  # x_m, y_m, yaw_rad of a board lying on the floor
-
-    @classmethod
-    def load(cls, path: str | Path) -> CellGeometry:
-        try:
-            with open(path, "rb") as f:
-                raw = tomllib.load(f)
-            board = raw.get("calibration_target")
-            dictionary = raw["markers"].get("dictionary", "DICT_5X5_100")
-            if not str(dictionary).startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
-                raise ValueError(f"markers.dictionary {dictionary!r} is not an OpenCV ArUco dictionary")
-            return cls((0.0, float(raw["arena"]["length_m"]), 0.0, float(raw["arena"]["width_m"])),
-                       {int(t["id"]): (float(t["x_m"]), float(t["y_m"])) for t in raw.get("target", [])},
-                       float(raw["markers"]["floor_marker_size_m"]), dictionary,
-                       set(raw["markers"]["robot_ids"]), float(raw["robot_defaults"]["height_m"]),
-                       {c["name"]: float(c.get("yaw_rad", 0.0)) for c in raw.get("camera", [])},
-                       None if board is None else (float(board["x_m"]), float(board["y_m"]),
-                                                   float(board.get("yaw_rad", 0.0))))
-        except (OSError, KeyError, TypeError, ValueError, tomllib.TOMLDecodeError) as error:
-            raise CalibrationError(f"{path}: not a usable cell file ({type(error).__name__}: {error})") from error
 
 
 def squares(text: str) -> tuple[int, int]:
@@ -92,6 +60,13 @@ def positive(text: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
     return value
+
+
+def load_cell(path: str) -> CellDescription:
+    try:
+        return CellDescription.load(path)
+    except CellFileError as error:
+        raise CalibrationError(f"not a usable cell file ({error})") from error
 
 
 def intrinsics_command(args) -> int:
@@ -172,7 +147,7 @@ def frame_from_zenoh(endpoint: str, camera: str, timeout_s: float):
 
 
 def pose_command(args) -> int:
-    cell = CellGeometry.load(args.cell)
+    cell = load_cell(args.cell)
     if args.camera not in cell.camera_yaw_rad:
         raise CalibrationError(f"{args.cell}: no camera named {args.camera!r} (cameras: "
                                f"{', '.join(sorted(cell.camera_yaw_rad)) or 'none'})")
@@ -213,7 +188,7 @@ def overlap_command(args) -> int:
     names = [c.name for c in calibrations]
     if len(set(names)) < len(names):
         raise CalibrationError(f"the calibrations name cameras {names}: each camera once")
-    cell = CellGeometry.load(args.cell)
+    cell = load_cell(args.cell)
     for height_m, label in ((0.0, "floor"), (cell.plate_height_m, "robot plate")):
         for pair in pairwise_overlaps(calibrations, height_m, cell.arena):
             (a, b), (area_a, area_b), (share_a, share_b) = pair.cameras, pair.footprint_m2, pair.shared_percent
@@ -243,11 +218,11 @@ def overlap_command(args) -> int:
     return 0
 
 
-def print_marker_agreement(calibrations: list[CameraCalibration], images: dict, cell: CellGeometry) -> None:
+def print_marker_agreement(calibrations: list[CameraCalibration], images: dict, cell: CellDescription) -> None:
     detector = make_detector(cell.dictionary)
     detections = {name: detect_markers(detector, image) for name, image in images.items()}
     agreements = marker_agreement({c.name: c for c in calibrations}, detections,
-                                  lambda i: cell.plate_height_m if i in cell.robot_ids else 0.0)
+                                  lambda i: cell.plate_height_m if i in cell.robot_marker_ids else 0.0)
     if not agreements:
         print("no marker seen by two cameras in these images")
         return
