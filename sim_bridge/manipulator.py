@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import socket
 import sys
 import threading
 import tomllib
@@ -33,11 +32,10 @@ from .mir_emulator import MirConfig, MirEmulator, Pose
 from .modbus_tcp_device import ModbusTcpConfig
 from .robotiq_gripper import Fault as GripperFault
 from .stations import ChargingStation, LaserCutter, PrintingMachine, StationConfig, StationDevice
-from .ur_emulator import UrConfig, UrEmulator
+from .ur_emulator import UrConfig, UrEmulator, free_loopback_host
 from .vacuum_tool import VacuumTool, VacuumToolConfig
 
 STATION_KINDS = {"printer": PrintingMachine, "laser_cutter": LaserCutter, "charger": ChargingStation}
-UR_FIXED_PORTS = (30001, 30002, 30003, 30004, 29999, 63352)  # ur_rtde and URCap clients hard-code these
 COUPLING_PERIOD_S = 0.01
 STATE_PERIOD_S = 0.1
 
@@ -108,25 +106,6 @@ def _address(text: str, where: str) -> tuple[str, int]:
     if not host or not port.isdigit():
         raise CellError(f"{where}: an address is HOST:PORT, not {text!r}")
     return host, int(port)
-
-
-def free_loopback_host(ports=UR_FIXED_PORTS) -> str:
-    """A loopback address on which every one of ports is free (for devices whose ports are fixed)."""
-    for last in range(2, 255):
-        host = f"127.0.0.{last}"
-        sockets = []
-        try:
-            for port in ports:
-                s = socket.socket()
-                sockets.append(s)
-                s.bind((host, port))
-            return host
-        except OSError:
-            continue
-        finally:
-            for s in sockets:
-                s.close()
-    raise OSError(f"no loopback address with ports {ports} free")
 
 
 class ManipulatorCell:

@@ -7,10 +7,35 @@
 """
 from __future__ import annotations
 
+import random
+import socket
+
 from floorloop.sim_bridge.ur_controller import UrConfig, UrController
 from floorloop.sim_bridge.ur_servers import DashboardServer, RtdeServer, ScriptServer
 
-__all__ = ["UrConfig", "UrEmulator"]
+__all__ = ["UrConfig", "UrEmulator", "free_loopback_host"]
+
+UR_FIXED_PORTS = (30001, 30002, 30003, 30004, 29999, 63352)  # ur_rtde and URCap clients hard-code these
+
+
+def free_loopback_host(ports=UR_FIXED_PORTS) -> str:
+    """A loopback address on which every one of ports is free (for devices whose ports are fixed); tried
+    in random order, so processes looking at the same moment seldom pick the same one."""
+    for last in random.sample(range(2, 255), 253):
+        host = f"127.0.0.{last}"
+        sockets = []
+        try:
+            for port in ports:
+                s = socket.socket()
+                sockets.append(s)
+                s.bind((host, port))
+            return host
+        except OSError:
+            continue
+        finally:
+            for s in sockets:
+                s.close()
+    raise OSError(f"no loopback address with ports {ports} free")
 
 
 class UrEmulator:

@@ -2,7 +2,6 @@
 raw bad input on the serial line, and the URCap socket with a plain socket client.
 (ur_rtde 1.6.5's Python wheel has no RobotiqGripper binding, so no test of it here.)"""
 import socket
-import time
 
 import pytest
 import serial
@@ -16,17 +15,10 @@ from floorloop.sim_bridge.gripper_device import GripperConfig, GripperDevice
 from floorloop.sim_bridge.modbus_rtu import crc16_modbus
 from floorloop.sim_bridge.robotiq_gripper import Fault, GripperTimings
 from floorloop.sim_bridge.robotiq_urcap import answer
+from waiting import wait_for
 
 COUNT_M = 0.085 / 255
 READ_STATUS = bytes.fromhex("090407D00003")  # the manual's "read gripper status" request
-
-
-def wait_for(condition, timeout_s: float = 10.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.005)
 
 
 @pytest.fixture

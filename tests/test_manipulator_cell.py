@@ -18,6 +18,7 @@ from floorloop.host.mir_driver import MirClient
 from floorloop.host.station_driver import ChargerDriver, connect_station
 from floorloop.host.ur_driver import UrDriver
 from floorloop.sim_bridge.runner import zenoh_config
+from waiting import wait_for
 
 
 @pytest.fixture(scope="module")
@@ -87,9 +88,7 @@ def test_docking_closes_the_chargers_contacts_and_charges(cell):
     assert not charger.status().robot_on_contacts
     mir.dock_and_charge("Charger")  # returns once charging has begun
     assert truth(session)["mir"]["docked_at"] == "Charger"
-    deadline = time.monotonic() + 20
-    while not charger.status().robot_on_contacts and time.monotonic() < deadline:
-        time.sleep(0.1)
+    wait_for(lambda: charger.status().robot_on_contacts, "the charger's contacts")
     before = truth(session)["mir"]["battery_percent"]  # the world's battery, not the REST API's rounding
     time.sleep(3.0)
     after = truth(session)["mir"]["battery_percent"]
@@ -106,10 +105,7 @@ def test_the_vacuum_tool_reports_a_part_on_the_arms_tool_input(cell):
     ur.connect()
     try:
         ur.set_tool_output(0, True)
-        deadline = time.monotonic() + 10
-        while not ur.status().tool_inputs[0] and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert ur.status().tool_inputs[0]
+        wait_for(lambda: ur.status().tool_inputs[0], "the vacuum switch on tool input 0")
         assert truth(session)["vacuum"]["attached_part"] == "name-tag-1"
         ur.set_tool_output(0, False)
     finally:

@@ -3,7 +3,6 @@ interlock; out-of-range addresses, bad values and unknown functions get Modbus e
 garbage and floods on a socket leave the server serving every other client."""
 import socket
 import struct
-import time
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -16,17 +15,9 @@ from floorloop.host.station_driver import (ChargerDriver, ChargerState, JobState
 from floorloop.sim_bridge.modbus_tcp_device import ModbusTcpConfig
 from floorloop.sim_bridge.stations import (ChargingStation, LaserCutter, PrintingMachine, StationConfig,
                                            StationDevice)
+from waiting import wait_for
 
 FREE_PORT = StationConfig(ModbusTcpConfig(port=0))
-
-
-def wait_for(condition, timeout_s: float = 10.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout_s
-    while not (result := condition()):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.01)
-    return result
 
 
 def running(name, model):

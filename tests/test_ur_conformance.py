@@ -17,20 +17,11 @@ import rtde_io  # noqa: E402
 import rtde_receive  # noqa: E402
 
 from floorloop.sim_bridge.ur_arm import forward_kinematics  # noqa: E402
-from floorloop.sim_bridge.ur_emulator import UrEmulatorProcess  # noqa: E402
+from floorloop.sim_bridge.ur_emulator import UrEmulatorProcess, free_loopback_host  # noqa: E402
+from waiting import wait_for
 
-HOST = "127.0.0.61"
+HOST = free_loopback_host()  # ur_rtde hard-codes the ports: an address of its own
 TIMEOUT_S = 20.0
-
-
-def wait_for(condition, what: str, timeout_s: float = TIMEOUT_S):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture(scope="module")

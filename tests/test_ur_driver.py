@@ -10,10 +10,10 @@ pytest.importorskip("rtde_control")
 
 from floorloop.host.ur_driver import UrCommandError, UrConnectionError, UrDriver, UrSafetyStop  # noqa: E402
 from floorloop.sim_bridge.ur_arm import forward_kinematics  # noqa: E402
-from floorloop.sim_bridge.ur_emulator import UrEmulatorProcess  # noqa: E402
+from floorloop.sim_bridge.ur_emulator import UrEmulatorProcess, free_loopback_host  # noqa: E402
 from floorloop.tools import ur_cli  # noqa: E402
 
-HOST = "127.0.0.63"
+HOST = free_loopback_host()  # ur_rtde hard-codes the ports: an address of its own
 OPTIONS = ("--unlock-delay", "0.5", "--brake-release-time", "0.3")
 READY_Q = [0.0, -1.9, 1.9, -1.57, -1.57, 0.0]
 
