@@ -64,6 +64,7 @@ class Experiments:
     sim: EmulatedCell
     recorder: Recorder | None = None
     opened_mode: str | None = None  # the mode of the recording's part opened while connecting
+    multi_trials_run: int = 0
     trials: dict[str, list[Trial]] = field(default_factory=dict)
     _collisions: int = 0
     _truth_thread: threading.Thread | None = None
@@ -125,7 +126,10 @@ class Experiments:
         mode = "sequential" if sequential else "parallel"
         self.begin(mode, {"target_rows": [list(r) for r in MULTI_TARGET_ROWS], "trials": trials})
         for k in range(trials):
-            assignment = self.fleet.assign(list(MULTI_TARGET_ROWS[k % len(MULTI_TARGET_ROWS)]))
+            # Rows alternate across experiments too: a trial never sends robots to where they stand.
+            row = MULTI_TARGET_ROWS[self.multi_trials_run % len(MULTI_TARGET_ROWS)]
+            self.multi_trials_run += 1
+            assignment = self.fleet.assign(list(row))
             run = self.fleet.run_sequential if sequential else self.fleet.run
             self.report(self.measure(mode, k, run(assignment)))
 
