@@ -15,9 +15,10 @@ def test_reference_experiments_and_robustness_against_ground_truth(tmp_path):
     for mode, summary in summaries.items():
         print(f"{mode}: mean {summary.mean_error_m * 1000:.2f} mm (bar {BARS_MM[mode]} mm), "
               f"max {summary.max_error_m * 1000:.2f} mm, success {summary.success_rate:.0%}, "
-              f"collisions {summary.collisions}")
+              f"collisions {summary.collisions}, time to target {summary.mean_time_to_target_s:.1f} s")
         assert summary.mean_error_m * 1000 <= BARS_MM[mode]
         assert summary.success_rate == 1.0 and summary.collisions == 0
+        assert summary.mean_time_to_target_s > 3.0  # the robots really drove (none started on its target)
     assert set(summaries) == {"single", "parallel", "sequential"}
     assert summaries["single"].trials == 3 and summaries["parallel"].trials == 9
     assert passed  # the robustness scenarios too

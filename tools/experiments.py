@@ -64,7 +64,7 @@ class Experiments:
     sim: EmulatedCell
     recorder: Recorder | None = None
     opened_mode: str | None = None  # the mode of the recording's part opened while connecting
-    multi_trials_run: int = 0
+    rows_used: int = 0
     trials: dict[str, list[Trial]] = field(default_factory=dict)
     _collisions: int = 0
     _truth_thread: threading.Thread | None = None
@@ -126,12 +126,14 @@ class Experiments:
         mode = "sequential" if sequential else "parallel"
         self.begin(mode, {"target_rows": [list(r) for r in MULTI_TARGET_ROWS], "trials": trials})
         for k in range(trials):
-            # Rows alternate across experiments too: a trial never sends robots to where they stand.
-            row = MULTI_TARGET_ROWS[self.multi_trials_run % len(MULTI_TARGET_ROWS)]
-            self.multi_trials_run += 1
-            assignment = self.fleet.assign(list(row))
+            assignment = self.fleet.assign(self.next_row())
             run = self.fleet.run_sequential if sequential else self.fleet.run
             self.report(self.measure(mode, k, run(assignment)))
+
+    def next_row(self) -> list[int]:
+        """The other row of targets each time, across experiments: robots never start on their targets."""
+        self.rows_used += 1
+        return list(MULTI_TARGET_ROWS[(self.rows_used - 1) % len(MULTI_TARGET_ROWS)])
 
     def report(self, trials: list[Trial]) -> None:
         for t in trials:
@@ -154,9 +156,8 @@ class Experiments:
             (f"robot {robots[-1]} rebooted mid-run", [{"kind": "reboot", "robot_id": robots[-1]}], [], 2.0),
         ]
         results = []
-        for k, (name, faults, cleanup, delay_s) in enumerate(scenarios):
-            targets = list(MULTI_TARGET_ROWS[k % len(MULTI_TARGET_ROWS)])
-            results.append(self._scenario(name, self.fleet.assign(targets), faults, cleanup, delay_s))
+        for name, faults, cleanup, delay_s in scenarios:
+            results.append(self._scenario(name, self.fleet.assign(self.next_row()), faults, cleanup, delay_s))
         results.append(self._swap())
         return results
 
