@@ -6,50 +6,33 @@ on the arm's tool output reports a part on its tool input. Positions are checked
 emulator's ground truth (its state on zenoh)."""
 import json
 import math
-import subprocess
-import sys
 import time
 
 import pytest
-import zenoh
 
 from floorloop.host.gripper_driver import RobotiqGripperDriver
 from floorloop.host.mir_driver import MirClient
 from floorloop.host.station_driver import ChargerDriver, connect_station
 from floorloop.host.ur_driver import UrDriver
-from floorloop.sim_bridge.runner import zenoh_config
+from floorloop.tools.cell_session import emulated_cell
 from waiting import wait_for
 
 
 @pytest.fixture(scope="module")
-def cell(tmp_path_factory):
-    """`floorloop sim` with free ports, cameras off (not needed here), and a host zenoh session."""
-    import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    cell_file = tmp_path_factory.mktemp("cell") / "mcell.toml"
-    from floorloop.sim_bridge.cell import DEFAULT_CELL
-    cell_file.write_text(DEFAULT_CELL.read_text().replace('zenoh_listen = ["tcp/127.0.0.1:7447"]',
-                                                          f'zenoh_listen = ["{endpoint}"]'))
-    sim = subprocess.Popen([sys.executable, "-m", "floorloop.tools.cli", "sim", str(cell_file), "--json",
-                            "--ports", "any", "--no-cameras", "--clock", "realtime"], stdout=subprocess.PIPE, text=True)
-    endpoints = json.loads(sim.stdout.readline())
-    session = zenoh.open(zenoh_config(connect=[endpoint]))
-    yield endpoints["manipulator"], session
-    session.close()
-    sim.terminate()
-    sim.wait(timeout=30)
+def cell():
+    """`floorloop sim` with free ports and cameras off (not needed here), and the host's zenoh session."""
+    with emulated_cell(cameras=False) as (sim, _):
+        yield sim.endpoints["manipulator"], sim.session
 
 
 def truth(session) -> dict:
-    for reply in session.get("floorloop/mcell/sim/manipulator/control/state", timeout=5.0):
+    for reply in session.get("floorloop/default/sim/manipulator/control/state", timeout=5.0):
         return json.loads(reply.ok.payload.to_bytes())
     raise AssertionError("no manipulator state")
 
 
 def fault(session, payload: dict) -> None:
-    for reply in session.get("floorloop/mcell/sim/manipulator/control/fault", payload=json.dumps(payload), timeout=5.0):
+    for reply in session.get("floorloop/default/sim/manipulator/control/fault", payload=json.dumps(payload), timeout=5.0):
         assert json.loads(reply.ok.payload.to_bytes())["ok"]
         return
     raise AssertionError("no answer to the fault")
@@ -68,11 +51,17 @@ def test_the_mir_drives_to_a_station_and_carries_the_arm(cell):
         printer = mir.position_by_name("Printer")
         error_m = math.hypot(state["mir"]["x_m"] - printer.x_m, state["mir"]["y_m"] - printer.y_m)
         moved = [a - b for a, b in zip(state["ur"]["tcp_pose_world"][:2], arm_before[:2])]
-        base_moved = (state["mir"]["x_m"] - 8.0, state["mir"]["y_m"] - 1.5)
+        # The TCP in the world, worked out here: base pose, then the cell's mount (0.2 m ahead, yaw 0),
+        # then the arm's own TCP in its base frame.
+        heading, (tcp_x, tcp_y) = state["mir"]["heading_rad"], state["ur"]["tcp_pose"][:2]
+        expected = (state["mir"]["x_m"] + math.cos(heading) * (0.2 + tcp_x) - math.sin(heading) * tcp_y,
+                    state["mir"]["y_m"] + math.sin(heading) * (0.2 + tcp_x) + math.cos(heading) * tcp_y)
+        tcp_error_m = math.dist(expected, state["ur"]["tcp_pose_world"][:2])
         print(f"MiR at the printer {error_m * 1000:.1f} mm from the position (ground truth); the arm's TCP moved "
-              f"({moved[0]:.3f}, {moved[1]:.3f}) m in the world with it")
+              f"({moved[0]:.3f}, {moved[1]:.3f}) m in the world with it, {tcp_error_m * 1000:.3f} mm from "
+              f"base pose + mount + arm")
         assert error_m < 0.1
-        assert math.hypot(*moved) > 4.0 and abs(math.hypot(*moved) - math.hypot(*base_moved)) < 1.0
+        assert math.hypot(*moved) > 4.0 and tcp_error_m < 0.001
         status = ur.status()
         assert status.tcp_pose == pytest.approx(truth(session)["ur"]["tcp_pose"], abs=1e-4)  # RTDE = the model
     finally:
@@ -129,7 +118,7 @@ def test_the_gripper_on_its_serial_port(cell):
 def test_bad_fault_queries_get_an_error_and_the_devices_run_on(cell):
     devices, session = cell
     for payload in (b"not json", json.dumps({"kind": "meteor"}), json.dumps({"kind": "station_fault"})):
-        for reply in session.get("floorloop/mcell/sim/manipulator/control/fault", payload=payload, timeout=5.0):
+        for reply in session.get("floorloop/default/sim/manipulator/control/fault", payload=payload, timeout=5.0):
             answer = json.loads(reply.ok.payload.to_bytes())
             assert not answer["ok"] and answer["error"]
     assert MirClient(devices["mir_rest"], devices["mir_user"], devices["mir_password"]).status().state_id in (3, 4, 5)

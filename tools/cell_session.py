@@ -71,7 +71,8 @@ class EmulatedCell:
 
 
 @contextlib.contextmanager
-def emulated_cell(cell_file: Path = DEFAULT_CELL, faults: Path | None = None) -> Iterator[tuple[EmulatedCell, Path]]:
+def emulated_cell(cell_file: Path = DEFAULT_CELL, faults: Path | None = None,
+                  cameras: bool = True) -> Iterator[tuple[EmulatedCell, Path]]:
     """`floorloop sim` on free loopback ports in its own process; yields it and the cell file it runs."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with tempfile.TemporaryDirectory() as scratch:
@@ -79,7 +80,7 @@ def emulated_cell(cell_file: Path = DEFAULT_CELL, faults: Path | None = None) ->
         text = Path(cell_file).read_text()
         cell_copy.write_text(text.replace('zenoh_listen = ["tcp/127.0.0.1:7447"]', f'zenoh_listen = ["{endpoint}"]'))
         command = [sys.executable, "-m", "floorloop.tools.cli", "sim", str(cell_copy), "--json", "--ports", "any",
-                   "--clock", "realtime"] + (["--faults", str(faults)] if faults else [])
+                   "--clock", "realtime"] + (["--faults", str(faults)] if faults else []) + ([] if cameras else ["--no-cameras"])
         sim = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
         session = None
         try:
