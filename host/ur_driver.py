@@ -22,6 +22,7 @@ RUNTIME_PLAYING = 2
 TOOL_OUTPUT_BITS = (16, 17)
 # PolyScope refuses to unlock a protective stop in its first 5 s; retry for a little longer than that.
 UNLOCK_RETRY_S = 8.0
+STATE_CATCH_UP_S = 0.5  # how long a failed command waits for the state stream to say why
 
 
 class UrDriverError(RuntimeError):
@@ -245,7 +246,14 @@ class UrDriver:
         """Runs a blocking control command and explains a False answer from the controller's state."""
         if self._command(name, call):
             return
+        # The command's answer can overtake the RTDE sample that shows why it failed: give the
+        # state stream a moment to catch up before explaining.
+        deadline = time.monotonic() + STATE_CATCH_UP_S
         status = self.status()
+        while (not (status.emergency_stopped or status.protective_stopped or not status.program_running)
+               and time.monotonic() < deadline):
+            time.sleep(0.01)
+            status = self.status()
         if status.emergency_stopped:
             raise UrSafetyStop(f"{name}: emergency stop")
         if status.protective_stopped:
