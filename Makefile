@@ -164,6 +164,7 @@ bench: build
 	$(PY) -m floorloop.tools.bench_fleet
 	$(PY) -m floorloop.sim_bridge.bench
 	$(PY) -m floorloop.sim_bridge.mir.bench
+	$(PY) -m floorloop.sim_bridge.server_bench
 	$(PY) -m floorloop.tools.bench_flash
 	$(PY) -m floorloop.sim_bridge.sensors.bench
 	$(PY) -m floorloop.tools.bench_clouds

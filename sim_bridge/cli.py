@@ -12,7 +12,7 @@ under the shard's name; the cell's other shards, on the same zenoh network, run 
 each takes the others' robots as moving obstacles (and shows them in its cameras, if it has any).
 --cameras renders only some of the cell's cameras (e.g. cam0), so shards can share the rendering.
 --listen and --connect (repeatable) replace the cell's [sim] zenoh endpoints, so shards of one
-cell file listen apart. A cell with [zenoh] security needs --secrets FILE: this process's zenoh
+cell file listen apart (under the cell file's rules: listen on loopback unless [zenoh] has tls). A cell with [zenoh] security needs --secrets FILE: this process's zenoh
 identity (certificates, user and password; docs/deploying.md), which the manipulator process uses too.
 
 Each robot's console pty is also its ESP8266 serial bootloader once the fault {"kind": "bootloader",
@@ -36,6 +36,7 @@ import tomllib
 
 import zenoh
 
+from floorloop.cells.checks import Invalid, check_cell
 from floorloop.cells.description import DEFAULT_CELL, load_cell
 from floorloop.cells.secrets_file import load_zenoh_secrets
 from floorloop.cells.zenoh_config import zenoh_config
@@ -94,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.listen is not None or args.connect is not None:
             cell = dataclasses.replace(cell, sim=dataclasses.replace(
                 cell.sim, zenoh_listen=tuple(args.listen or ()), zenoh_connect=tuple(args.connect or ())))
+            check_cell(cell)  # the cell file's rules hold for these too: loopback unless [zenoh] tls
+    except Invalid as error:
+        print(f"floorloop sim: --listen/--connect: {error.key} {error.reason}", file=sys.stderr)
+        return 2
     except (OSError, ValueError, KeyError) as error:  # a CellFileError, a bad fault script, an unknown robot id
         print(f"floorloop sim: {error}", file=sys.stderr)
         return 2

@@ -17,9 +17,9 @@ import numpy as np
 
 from floorloop.cells import zenoh_keys
 from floorloop.cells.description import DEFAULT_CELL, load_cell
-from floorloop.cells.sensor_specs import floor_matrix
+from floorloop.cells.sensor_specs import floor_matrix, invert
 from floorloop.host.manipulation.calibration_moves import arm_mount
-from floorloop.host.vision.board_views import invert, transform_error
+from floorloop.host.vision.board_views import transform_error
 from floorloop.host.vision.calibration import CameraIntrinsics
 from floorloop.host.vision.hand_eye import HandEyeCalibration
 from floorloop.host.vision.station_frames import StationFrame

@@ -219,7 +219,7 @@ def publish_frames(endpoint: str, frame: CameraFrame, stop: threading.Event) -> 
 
 
 def test_cli_end_to_end(views, floor_frames, tmp_path, capsys, free_tcp_port):
-    """The commands write a cell's calibration folder (host/calibration.py), which the loaders read."""
+    """The commands write a cell's calibration folder (host/vision/calibration.py), which the loaders read."""
     image_dir, folder = tmp_path / "cam0_views", tmp_path / "calibration"
     image_dir.mkdir()
     folder.mkdir()

@@ -5,6 +5,7 @@ import threading
 import time
 
 import pytest
+from waiting import wait_for
 
 from floorloop.cells.description import load_cell
 from floorloop.host.drivers.robot import RobotDriver
@@ -50,7 +51,11 @@ def test_a_wrong_password_is_refused_and_reported(six_robots):
     assert world.robots[4].ota.refused == 1
 
 
-def test_a_robot_driving_does_not_answer(six_robots, monkeypatch):
+def test_a_robot_driving_checks_the_password_but_runs_no_update(six_robots, monkeypatch):
+    """As the core's ArduinoOTA does on the board: the invitation and the password are answered at once
+    (a wrong one refused), the update waits for handle(), which the board skips while the wheels turn;
+    the host gives up and says why. Once the robot stands, the stale update fails to connect back and
+    leaves the flash as it was; the next update goes through."""
     world, _ = six_robots
     monkeypatch.setattr(ota, "INVITATION_TIMEOUT_S", 1.5)
     done = threading.Event()
@@ -68,27 +73,60 @@ def test_a_robot_driving_does_not_answer(six_robots, monkeypatch):
     try:
         time.sleep(1.0)
         assert world.robots[0].ota_silent()  # its wheels turn
-        with pytest.raises(OtaError, match="OTA is refused while the wheels turn"):
+        with pytest.raises(OtaError, match="robot 0 refused the OTA password"):
+            update(target(world, 0, key=bytes(32)), IMAGE, (0, 4, 2), timeout_s=10.0)
+        with pytest.raises(OtaError, match="did not answer the OTA authentication .*OTA is refused while the wheels"):
             update(target(world, 0), IMAGE, (0, 4, 2), timeout_s=10.0)
+        assert world.robots[0].ota.state == "run update"  # authenticated, waiting for the wheels to stand
     finally:
         done.set()
         driving.join()
+    wait_for(lambda: world.robots[0].ota.state == "idle", "the stale update to run and fail", timeout_s=20.0)
+    assert world.robots[0].flash.chip.read(0, len(IMAGE)) != IMAGE
+    update(target(world, 0), IMAGE, (0, 4, 2), timeout_s=30.0)
+    assert world.robots[0].flash.chip.read(0, len(IMAGE)) == IMAGE
 
 
 def test_the_rollout_stops_at_a_robot_that_does_not_come_back(six_robots):
     world, runner = six_robots
     with runner.lock:
         world.inject_fault({"kind": "ota_brick", "robot_id": 3})
-    with pytest.raises(OtaError, match=r"rollout stopped: robot 3 did not come back with 0.4.2 within 8 s"):
+    with pytest.raises(OtaError, match=r"rollout stopped: robot 3 did not come back with 0.4.2 within 8 s") as stop:
         rollout([target(world, i) for i in (0, 3, 5)], IMAGE, (0, 4, 2), parallel=1, timeout_s=8.0)
+    assert "(updated: [0])" in str(stop.value)
+    assert world.robots[0].flash.chip.read(0, len(IMAGE)) == IMAGE
+    assert world.robots[5].flash.chip.read(0, len(IMAGE)) != IMAGE  # never started: the rollout had stopped
+
+
+def test_a_canary_that_does_not_come_back_stops_the_rollout_before_the_others(six_robots):
+    world, runner = six_robots
+    with runner.lock:
+        world.inject_fault({"kind": "ota_brick", "robot_id": 2})
+    with pytest.raises(OtaError, match=r"rollout stopped at the canary: robot 2 did not come back .*\(updated: none\)"):
+        rollout([target(world, i) for i in (2, 0, 1, 4)], IMAGE, (0, 4, 2), parallel=3, timeout_s=5.0)
+    assert world.robots[2].flash.chip.read(0, len(IMAGE)) == IMAGE
+    assert all(world.robots[i].flash.chip.read(0, len(IMAGE)) != IMAGE for i in (0, 1, 4))
 
 
 def test_six_robots_are_flashed_over_the_air_and_then_driven(six_robots):
     world, _ = six_robots
-    progress = {}
+    progress, sending, peak, reports, lock = {}, set(), [0], [], threading.Lock()
+
+    def seen(rid: int, sent: int, total: int) -> None:  # from the rollout's threads
+        with lock:
+            progress[rid] = sent / total
+            (sending.add if sent < total else sending.discard)(rid)
+            peak[0] = max(peak[0], len(sending))
+            reports.append((rid, sent == total))
+
     done = rollout([target(world, i) for i in range(6)], IMAGE, (0, 4, 2), parallel=3, timeout_s=30.0,
-                   progress=lambda rid, sent, total: progress.__setitem__(rid, sent / total))
-    assert done == list(range(6)) and all(share == 1.0 for share in progress.values())
+                   progress=seen)
+    assert done == list(range(6)) and sorted(progress) == list(range(6))
+    assert all(share == 1.0 for share in progress.values())
+    canary_done = reports.index((0, True))
+    assert all(rid == 0 for rid, _ in reports[:canary_done])  # the canary first, alone
+    print(f"transfers at once after the canary: at most {peak[0]} (bound 3)")
+    assert peak[0] <= 3
     start = {rid: (r.body.pose.x_m, r.body.pose.y_m) for rid, r in world.robots.items()}
     drivers = [RobotDriver.over_udp(i, sim_robot_key(SIX, i), world.robots[i].link.address) for i in range(6)]
     try:

@@ -67,10 +67,24 @@ def test_a_corrupted_block_is_refused_and_retried(chip, tmp_path):
     loader, pty = chip
     image = make_image((0, 2, 0), 40_000, seed=1)
     (tmp_path / "fw.bin").write_bytes(image)
-    loader.loader.corrupt_next_block = True
+    loader.loader.corrupt_blocks = 1
     written = esptool(pty, "write-flash", "0x0", str(tmp_path / "fw.bin"))
     assert written.returncode == 0, written.stdout + written.stderr
     assert loader.loader.flash.read(0, len(image)) == image
+    assert config_untouched(loader.loader.flash)
+
+
+def test_a_transfer_corrupted_on_every_try_fails_clearly(chip, tmp_path, capsys):
+    """Line noise that does not go away: esptool's retries of the block all fail the stub's checksum
+    check, `floorloop flash` says so, and the config sector beyond the image is untouched."""
+    loader, pty = chip
+    (tmp_path / "fw.bin").write_bytes(make_image((0, 2, 0), 40_000, seed=2))
+    loader.loader.corrupt_blocks = 1000
+    assert flash_main(["--port", pty.path, "--image", str(tmp_path / "fw.bin")]) == 1
+    err = capsys.readouterr().err
+    print(err)
+    assert "Bad data checksum" in err and "a block arrived corrupted on the serial line" in err
+    assert loader.loader.corrupt_blocks < 1000 - 2  # the block was sent again before esptool gave up
     assert config_untouched(loader.loader.flash)
 
 

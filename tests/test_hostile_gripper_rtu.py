@@ -7,7 +7,7 @@ import time
 
 import pytest
 import serial
-from hostile import DeviceProcess, answered_within
+from hostile import DeviceProcess, answered
 
 from floorloop.sim_bridge.fieldbus.modbus_rtu import MAX_ADU_BYTES, crc16_modbus
 
@@ -72,7 +72,7 @@ def test_garbage_and_truncated_frames_are_dropped(gripper):
         time.sleep(SILENCE_S)
     for cut in range(1, 8):  # a request cut short: no answer, and the next one is answered
         unanswered(gripper.line, framed(READ_STATUS)[:cut])
-        answered_within(probe_of(gripper), f"after a frame cut at {cut} bytes")
+        answered(probe_of(gripper), f"after a frame cut at {cut} bytes")
     unanswered(gripper.line, READ_STATUS + b"\x00\x00")  # bad CRC
     gripper.check("garbage and truncation", probe_of(gripper))
 

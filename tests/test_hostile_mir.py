@@ -13,7 +13,7 @@ import threading
 import time
 
 import pytest
-from hostile import DeviceProcess, answered_within, mbap, read_frame, read_until_closed
+from hostile import SYN_RETRANSMIT_S, DeviceProcess, answered, mbap, read_frame, read_until_closed
 from waiting import wait_for
 
 from floorloop.sim_bridge.mir.emulator import STEP_FAILED, MirConfig, MirEmulator
@@ -171,7 +171,7 @@ def test_sixty_clients_connecting_at_once_see_no_stall(mir):
     print(f"{clients} clients at once: all answered in {took:.2f} s ({clients / took:.0f} connections/s), slowest connect "
           f"{max(connect_s) * 1000:.1f} ms (a SYN retransmit would be 1000 ms); listen backlog {LIMITS.backlog}")
     assert all(answered) and len(answered) == clients
-    assert max(connect_s) < 0.9  # no connection waited for a SYN retransmit
+    assert max(connect_s) < SYN_RETRANSMIT_S  # no connection waited for a SYN retransmit
     mir.check("sixty clients", probe_of(mir))
 
 
@@ -190,7 +190,7 @@ def test_a_trickling_client_is_cut_off_at_the_request_deadline(mir):
     for connection in slow:
         threading.Thread(target=trickle, args=(connection, head("/status", f"Authorization: {AUTH}") * 10), daemon=True).start()
     time.sleep(1.0)
-    answered_within(probe_of(mir), "during slowloris")
+    answered(probe_of(mir), "during slowloris")
     answers, cut_s = [], []
     for connection in slow:
         answers.append(read_until_closed(connection, timeout_s=LIMITS.request_deadline_s + 5.0))
@@ -206,7 +206,7 @@ def test_a_trickling_client_is_cut_off_at_the_request_deadline(mir):
 def test_the_connection_cap_refuses_clearly_and_idle_connections_make_room(mir):
     idle = [socket.create_connection(mir.address, timeout=5.0) for _ in range(LIMITS.max_connections + 20)]
     wait_for(lambda: mir.fds() >= mir.baseline[1] + LIMITS.max_connections, what="the idle connections accepted")
-    answered_within(probe_of(mir), "with idle connections at the cap")  # the oldest idle one made room
+    answered(probe_of(mir), "with idle connections at the cap")  # the oldest idle one made room
     for connection in idle:
         connection.close()
     mir.check("idle connections", probe_of(mir))

@@ -9,7 +9,7 @@ import threading
 import time
 
 import pytest
-from hostile import DeviceProcess, answered_within, mbap, read_frame, read_until_closed
+from hostile import DeviceProcess, answered, mbap, read_frame, read_until_closed
 from waiting import wait_for
 
 from floorloop.sim_bridge.fieldbus.modbus_tcp_device import MAX_LENGTH, ModbusTcpConfig
@@ -168,7 +168,7 @@ def test_a_stalled_or_trickled_frame_loses_its_connection_after_the_frame_deadli
 
     threading.Thread(target=trickle, daemon=True).start()
     time.sleep(0.5)
-    answered_within(probe_of(cell, name), f"{name}: during stalled frames")
+    answered(probe_of(cell, name), f"{name}: during stalled frames")
     for connection in (stalled, trickled):
         read_until_closed(connection, timeout_s=DEFAULTS.frame_deadline_s + 3.0)
         cut_after.append(time.monotonic() - started)
@@ -182,7 +182,7 @@ def test_a_stalled_or_trickled_frame_loses_its_connection_after_the_frame_deadli
 def test_a_connection_flood_does_not_lock_a_client_out(cell, server):
     name, address = server
     flood = [connect(address) for _ in range(3 * DEFAULTS.max_connections)]
-    took = answered_within(probe_of(cell, name), f"{name}: during a connection flood")
+    took = answered(probe_of(cell, name), f"{name}: during a connection flood")
     closed = 0
     for connection in flood:
         connection.settimeout(0.01)

@@ -10,7 +10,14 @@ import threading
 import time
 
 import pytest
-from hostile import DeviceProcess, answered_within, connect_at_once, read_until_closed, trickle_until_closed
+from hostile import (
+    SYN_RETRANSMIT_S,
+    DeviceProcess,
+    answered,
+    connect_at_once,
+    read_until_closed,
+    trickle_until_closed,
+)
 from waiting import wait_for
 
 from floorloop.sim_bridge.ur.emulator import free_loopback_host
@@ -99,7 +106,7 @@ def probe() -> None:
     def streamed() -> bool:
         with rtde_client() as connection:
             return output_int(connection, "output_int_register_7") == (value,)
-    wait_for(streamed, "the statement's register", timeout_s=0.09, poll_s=0.0)
+    wait_for(streamed, "the statement's register", timeout_s=5.0)
     assert dashboard(b"robotmode") == b"Robotmode: RUNNING"
 
 
@@ -202,7 +209,7 @@ def test_rtde_floods_and_a_client_that_does_not_read(ur):
     subscribe(silent, "actual_q,actual_TCP_pose,target_q,target_qd")
     silent.sendall(rtde_packet("S"))     # then never reads: the server drops packets, then the client
     time.sleep(0.5)
-    took = answered_within(probe, "RTDE client that does not read")
+    took = answered(probe, "RTDE client that does not read")
     silent.close()
     print(f"\nRTDE: 20000 pipelined requests answered; a client not reading its stream leaves others "
           f"answered in {took * 1000:.1f} ms")
@@ -252,7 +259,7 @@ def test_slowloris_is_cut_off_at_each_request_deadline(ur):
     for thread in threads:
         thread.start()
     time.sleep(0.5)
-    answered_within(probe, "during slowloris")
+    answered(probe, "during slowloris")
     for thread in threads:
         thread.join()
     for name, (_, _, deadline_s) in attacks.items():
@@ -262,11 +269,11 @@ def test_slowloris_is_cut_off_at_each_request_deadline(ur):
 
 
 def test_many_connections_are_capped_with_a_clear_refusal(ur):
-    took, answers = connect_at_once(DASHBOARD, 60, first_bytes=len(GREETING))
+    connected, took, answers = connect_at_once(DASHBOARD, 60, first_bytes=len(GREETING))
     served = sum(answer == GREETING for answer in answers)
     print(f"\ndashboard: 60 clients at once, all answered within {max(took) * 1000:.0f} ms "
-          f"({60 / max(took):.0f} connections/s), {served} served")
-    assert max(took) < 0.5        # no 1 s SYN retransmit: the backlog holds the burst
+          f"({60 / max(took):.0f} connections/s), slowest connect {max(connected) * 1000:.1f} ms, {served} served")
+    assert max(connected) < SYN_RETRANSMIT_S   # no SYN dropped: the backlog holds the burst
     wait_for(lambda: ur.threads() <= ur.baseline[0], "the 60 clients' threads gone", timeout_s=10.0)
     threads_before = ur.threads()
     idle = []

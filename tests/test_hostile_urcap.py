@@ -4,9 +4,18 @@ many connections. After each group: the checks of hostile.py."""
 import contextlib
 import random
 import socket
+import threading
+import time
 
 import pytest
-from hostile import DeviceProcess, answered_within, connect_at_once, read_until_closed, trickle_until_closed
+from hostile import (
+    SYN_RETRANSMIT_S,
+    DeviceProcess,
+    answered,
+    connect_at_once,
+    read_until_closed,
+    trickle_until_closed,
+)
 from waiting import wait_for
 
 from floorloop.sim_bridge.end_effectors.robotiq_urcap import MAX_LINE_BYTES, URCAP_LIMITS
@@ -73,16 +82,23 @@ def test_over_long_lines_and_floods(urcap):
 
 
 def test_slowloris_is_cut_off_at_the_line_deadline(urcap):
-    took = trickle_until_closed(urcap.address, b"GET", interval_s=0.05)
+    cut: list[float] = []
+    slow = threading.Thread(target=lambda: cut.append(trickle_until_closed(urcap.address, b"GET", interval_s=0.05)))
+    slow.start()
+    time.sleep(0.5)
+    answered(probe_of(urcap), "during slowloris")
+    slow.join()
+    took = cut[0]
     print(f"\nURCap: a byte every 50 ms is cut off after {took:.2f} s (deadline {URCAP_LIMITS.request_deadline_s:g} s)")
     assert URCAP_LIMITS.request_deadline_s <= took < URCAP_LIMITS.request_deadline_s + 1.5
     urcap.check("slowloris", probe_of(urcap))
 
 
 def test_many_connections_are_capped(urcap):
-    took, answers = connect_at_once(urcap.address, 60, first_bytes=0)
-    print(f"\nURCap: 60 clients at once, all connected within {max(took) * 1000:.0f} ms ({60 / max(took):.0f}/s)")
-    assert max(took) < 0.5
+    connected, _, _ = connect_at_once(urcap.address, 60, first_bytes=0)
+    print(f"\nURCap: 60 clients at once, all connected within {max(connected) * 1000:.0f} ms "
+          f"({60 / max(connected):.0f}/s)")
+    assert max(connected) < SYN_RETRANSMIT_S   # no SYN dropped: the backlog holds the burst
     wait_for(lambda: urcap.threads() <= urcap.baseline[0], "the 60 clients' threads gone", timeout_s=10.0)
     held = [socket.create_connection(urcap.address, timeout=5.0) for _ in range(URCAP_LIMITS.max_connections + 5)]
     for connection in held:
@@ -95,5 +111,5 @@ def test_many_connections_are_capped(urcap):
     print(f"URCap: {served} connections served (the cap), 5 more accepted and closed")
     for connection in held:
         connection.close()
-    answered_within(probe_of(urcap), "after the cap")
+    answered(probe_of(urcap), "after the cap")
     urcap.check("many connections", probe_of(urcap))

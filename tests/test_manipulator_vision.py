@@ -14,7 +14,7 @@ import pytest
 from wrist_views import WristRig
 
 from floorloop.cells.description import load_cell
-from floorloop.cells.sensor_specs import floor_matrix
+from floorloop.cells.sensor_specs import floor_matrix, invert
 from floorloop.host.manipulation.calibration_moves import (
     board_centre,
     flange_target,
@@ -27,7 +27,7 @@ from floorloop.host.manipulation.calibration_moves import (
     station_camera_poses,
     station_from_views,
 )
-from floorloop.host.vision.board_views import BlurredView, BoardNotVisible, board_pose, invert, transform_error
+from floorloop.host.vision.board_views import BlurredView, BoardNotVisible, board_pose, transform_error
 from floorloop.host.vision.calibration import CalibrationError, calibrate_intrinsics
 from floorloop.host.vision.hand_eye import DEFAULT_METHOD, METHODS, HandEyeCalibration, solve_tof_to_camera
 

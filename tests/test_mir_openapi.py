@@ -10,6 +10,7 @@ their reason: fields real robots send as null, and collections whose schema name
 """
 from __future__ import annotations
 
+import json
 import re
 import time
 from pathlib import Path
@@ -112,10 +113,10 @@ class Checker:
             assert response.content == b""
             return
         payload = response.json()
-        if method == "GET" and template in LIST_OF_ONE_ITEM_SCHEMA:
+        if method == "GET" and template in LIST_OF_ONE_ITEM_SCHEMA and status == 200:
             assert isinstance(payload, list)
             schema = {"type": "array", "items": schema}
-        if template in ITEM_WHERE_SCHEMA_SAYS_LIST:
+        if template in ITEM_WHERE_SCHEMA_SAYS_LIST and status == 200:
             schema = schema["items"]
         validator = OAS30Validator(_in_spec(schema), registry=self.registry)
         errors = [f"{'/'.join(map(str, e.absolute_path))}: {e.message}" for e in validator.iter_errors(payload)]
@@ -293,3 +294,59 @@ def test_docs_devices_lists_every_served_route_with_its_methods(mir):
     for method, template in served(mir):
         routes.setdefault(template, set()).add(method)
     assert table == routes
+
+
+def test_every_served_route_answers_its_errors_as_the_schema_says(mir, http, spec, prepared):
+    """The error answers of every served route against the schema's 404 and 400 entries: an id that does not
+    exist in each parameterised path, and a body that is not a JSON object on each create and update."""
+    checker, failures = Checker(spec), []
+    for method, template in served(mir):
+        if template in NOT_IN_2_7_0:
+            continue
+        calls = []
+        if "{}" in template:
+            missing = "registers/999" if template.startswith("/registers") else template.replace("{}", "no-such-id").strip("/")
+            calls.append((missing, {} if method in ("PUT", "POST") else None, 404))
+        if method in ("PUT", "POST"):
+            calls.append((_concrete(http, template), [1, 2], 400))
+        for path, body, status in calls:
+            try:
+                response = http.request(method, path, json=body)
+                # The converted schema lists no 404 for any POST on a path with a parameter (201, 400, 409
+                # only); a POST under a parent that does not exist (a mission, a register past 200) gets
+                # 404 as the parent's GET does, its body checked against the schema's Error.
+                if method == "POST" and status == 404:
+                    assert "404" not in spec["paths"][checker.paths[template]]["post"]["responses"]
+                    assert response.status_code == status, response.text
+                    errors = list(OAS30Validator(_in_spec({"$ref": "#/components/schemas/Error"}),
+                                                 registry=checker.registry).iter_errors(response.json()))
+                    assert not errors and set(response.json()) == {"error_code", "error_human"}, errors
+                    continue
+                checker.check(method, template, response, status)
+            except (AssertionError, KeyError) as failure:  # KeyError: the schema lists no such answer
+                failures.append(f"{method} /{path} -> {status}: {failure!r}")
+    print(f"{len(checker.checked)} served routes' error answers validated against the 2.7.0 schema")
+    assert not failures, "\n".join(failures)
+
+
+def test_the_drivers_payload_fixtures_are_what_the_schema_says(spec):
+    """tests/fixtures/mir_payloads.json, on which test_mir_driver_payloads.py runs the host's driver, holds
+    vendor-shaped answers: each one against the schema of its path, method and status."""
+    checker, failures = Checker(spec), []
+    fixtures = json.loads((Path(__file__).parent / "fixtures" / "mir_payloads.json").read_text())
+    for key, answer in fixtures.items():
+        if key.startswith("_"):
+            continue
+        method, resource = key.split(" ", 1)
+        parts = resource.split("/")
+        template = next(t for t in checker.paths if t.strip("/").split("/")[0] == parts[0]
+                        and [p if s == "{}" else s for s, p in zip(t.strip("/").split("/"), parts)] == parts
+                        and len(t.strip("/").split("/")) == len(parts) and method.lower() in spec["paths"][checker.paths[t]])
+        body = answer["body"]
+        response = httpx.Response(answer["status"], json=body) if body is not None else httpx.Response(answer["status"])
+        try:
+            checker.check(method, template, response, answer["status"])
+        except (AssertionError, KeyError) as failure:
+            failures.append(f"{key}: {failure!r}")
+    print(f"{len(fixtures) - 1} driver fixtures validated against the 2.7.0 schema")
+    assert not failures, "\n".join(failures)

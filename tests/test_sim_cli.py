@@ -9,6 +9,7 @@ from floorloop.cells.description import DEFAULT_CELL, load_cell
 from floorloop.protocol import Sender, decode_frame
 from floorloop.protocol.messages import Ping, Pong
 from floorloop.protocol.transport import UdpTransport
+from floorloop.sim_bridge.cli import main as sim_main
 from floorloop.sim_bridge.emulated_secrets import sim_robot_key
 
 
@@ -32,3 +33,12 @@ def test_sim_prints_endpoints_answers_and_stops_cleanly(tmp_path, free_tcp_port)
     finally:
         process.send_signal(signal.SIGINT)
         assert process.wait(timeout=20) == 0
+
+
+def test_sim_refuses_to_listen_beyond_loopback_without_tls(capsys):
+    """--listen replaces the cell's endpoints under the cell file's rules: without [zenoh] tls a
+    listen endpoint off loopback is refused before any session opens."""
+    assert sim_main([str(DEFAULT_CELL), "--no-cameras", "--no-manipulator", "--listen", "tcp/0.0.0.0:7447"]) == 2
+    error = capsys.readouterr().err
+    print(error.strip())
+    assert "not on loopback" in error and "tls" in error

@@ -7,10 +7,13 @@ import threading
 import time
 
 import pytest
+import zenoh
 
+from floorloop.cells import zenoh_keys
 from floorloop.cells.description import load_cell
+from floorloop.cells.zenoh_config import zenoh_config
 from floorloop.sim_bridge.clock import SimClock
-from floorloop.sim_bridge.control import number, parse_json
+from floorloop.sim_bridge.control import declare_control, number, parse_json
 from floorloop.sim_bridge.manipulator import ManipulatorCell
 from floorloop.sim_bridge.robots.world import World
 from floorloop.sim_bridge.runner import MAX_STEPS_PER_QUERY, SimRunner
@@ -118,3 +121,32 @@ def test_a_failed_device_shows_in_the_manipulators_state():
     print("manipulator clock state:", state["clock"])
     assert state["clock"]["failed_devices"] == {"flaky": "ZeroDivisionError: division by zero"}
     assert state["clock"]["time_s"] == pytest.approx(0.2)
+
+
+def test_the_control_queryable_answers_non_finite_numbers_with_an_error(runner):
+    """Through zenoh (one session that listens nowhere, querying its own queryable): a non-finite
+    number in the payload or in any parameter, even one the verb does not read, gets {"ok": false}
+    and changes nothing; the emulator answers the next query."""
+    session = zenoh.open(zenoh_config())
+    try:
+        queryable = declare_control(session, lambda verb: zenoh_keys.sim_control("checks", verb), runner.control)
+
+        def ask(selector: str, payload: str | None = None) -> dict:
+            options = {"payload": payload} if payload is not None else {}
+            replies = [json.loads(r.ok.payload.to_bytes()) for r in session.get(selector, timeout=2.0, **options)
+                       if r.ok is not None]
+            assert len(replies) == 1, selector
+            return replies[0]
+
+        t0 = runner.world.time_s
+        refused = [ask(zenoh_keys.sim_control("checks", "fault"), '{"kind": "link", "robot_id": 1, "latency_s": Infinity}'),
+                   ask(zenoh_keys.sim_control("checks", "step") + "?n=inf"),
+                   ask(zenoh_keys.sim_control("checks", "truth") + "?unused=nan")]
+        for reply in refused:
+            print("refused:", reply)
+            assert reply["ok"] is False and "finite" in reply["error"]
+        assert runner.world.time_s == t0
+        assert ask(zenoh_keys.sim_control("checks", "step") + "?n=2")["ok"]
+        queryable.undeclare()
+    finally:
+        session.close()

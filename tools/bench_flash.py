@@ -8,6 +8,9 @@
 """
 from __future__ import annotations
 
+import contextlib
+import io
+import re
 import tempfile
 import time
 import zlib
@@ -38,8 +41,13 @@ def main() -> int:
         path.write_bytes(image)
         sim.inject({"kind": "bootloader", "robot_id": 0})
         start = time.monotonic()
-        run_esptool(esptool_command(endpoints["consoles"]["0"], str(path), USB_BAUD))
+        output = io.StringIO()
+        with contextlib.redirect_stdout(output):
+            run_esptool(esptool_command(endpoints["consoles"]["0"], str(path), USB_BAUD))
         usb_s = time.monotonic() - start
+        print(output.getvalue())
+        # esptool's own time for the data blocks (after connecting, the stub's upload at 115200, the baud change)
+        write_s = float(re.search(r"Wrote \d+ bytes .* in ([\d.]+) seconds", output.getvalue()).group(1))
         on_line = len(zlib.compress(image, 9))
         theory_s = on_line * 10 / USB_BAUD
         targets = [OtaTarget(i, _address(endpoints["ota"][str(i)]), _address(endpoints["robots"][str(i)]),
@@ -53,7 +61,8 @@ def main() -> int:
         rollout(targets, fleet_image, (0, 9, 2), parallel=5, timeout_s=60.0)
         six_s = time.monotonic() - start
     print(f"USB flash, {USB_IMAGE_BYTES / 1000:.0f} kB image ({on_line / 1000:.0f} kB compressed) at {USB_BAUD} baud, "
-          f"whole esptool run: {usb_s:.2f} s; theoretical transfer {theory_s:.2f} s; ratio {usb_s / theory_s:.2f}")
+          f"whole esptool run: {usb_s:.2f} s; theoretical transfer {theory_s:.2f} s; ratio {usb_s / theory_s:.2f}; "
+          f"esptool's write {write_s:.1f} s, ratio {write_s / theory_s:.2f}")
     print(f"OTA, {OTA_IMAGE_BYTES / 1000:.0f} kB image: one robot {one_s:.2f} s (transfer and reboot); six robots "
           f"(canary, then 5 at once) {six_s:.2f} s; against six times one: ratio {six_s / (6 * one_s):.2f}")
     return 0

@@ -1,5 +1,5 @@
 """The host's perception on the emulated cell's camera frames: window searches round the predicted
-robots (host/perception.py, as the fleet controller runs it) against a full-frame ArUco search of
+robots (host/vision/perception.py, as the fleet controller runs it) against a full-frame ArUco search of
 every frame (the baseline), both measured here on the same frames. Frames come over zenoh from
 `floorloop sim`, as the controller gets them.
 

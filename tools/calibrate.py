@@ -5,7 +5,7 @@
         from the others (the emulated cell holds one when asked: a camera_board_sweep fault)
     floorloop calibrate intrinsics IMAGE_DIR --out FILE [--squares 8x6] [--square-m 0.035] [--name NAME]
         camera matrix and distortion from chessboard views (every image in IMAGE_DIR); writes an
-        intrinsics file (host/calibration.py: CameraIntrinsics)
+        intrinsics file (host/vision/calibration.py: CameraIntrinsics)
     floorloop calibrate pose CELL --camera NAME --intrinsics FILE (--image FILE | --zenoh ENDPOINT) --out FILE
                              [--target markers|chessboard]
         the camera's pose in the world from one frame: the floor targets of the cell file at their

@@ -43,16 +43,17 @@ def send_image(target: OtaTarget, image: bytes, progress: Progress | None = None
     with listener, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
         udp.settimeout(INVITATION_TIMEOUT_S)
         udp.sendto(espota.invitation(listener.getsockname()[1], image), target.ota_address)
-        answer = _answer(udp, target, "the OTA invitation (is it moving? OTA is refused while the wheels turn)")
+        answer = _answer(udp, target, "the OTA invitation (is it on, in the cell's Wi-Fi, running its firmware?)")
         if answer.startswith("AUTH"):
             cnonce = hashlib.md5(secrets.token_bytes(16)).hexdigest()
             response = espota.auth_response(espota.ota_password(target.key), answer.split()[1], cnonce)
             udp.sendto(f"{espota.COMMAND_AUTH} {cnonce} {response}\n".encode(), target.ota_address)
-            answer = _answer(udp, target, "the OTA authentication")
-            if answer != "OK":
+            # The robot checks the password at once, but runs the update only while its wheels stand.
+            answer = _answer(udp, target, "the OTA authentication (is it moving? OTA is refused while the wheels turn)")
+            if answer.startswith("Authentication Failed"):
                 raise OtaError(f"robot {target.robot_id} refused the OTA password ({answer}): "
                                "is the secrets file's key the one the robot was provisioned with?")
-        elif answer != "OK":
+        if answer != "OK":
             raise OtaError(f"robot {target.robot_id} refused the update: {answer}")
         try:
             connection, _ = listener.accept()
@@ -120,7 +121,10 @@ def rollout(targets: list[OtaTarget], image: bytes, version: Version, parallel: 
     already started finish). Returns the ids updated; raises OtaError naming the robot and why."""
     if not targets:
         return []
-    update(targets[0], image, version, timeout_s, progress)
+    try:
+        update(targets[0], image, version, timeout_s, progress)
+    except OtaError as error:
+        raise OtaError(f"rollout stopped at the canary: {error} (updated: none)") from None
     done, failures, lock = [targets[0].robot_id], [], threading.Lock()
 
     def one(target: OtaTarget) -> None:

@@ -22,7 +22,7 @@ class Hal {
   virtual uint64_t now_us() = 0;
   // Signed PWM duty per wheel in [-1, 1]; positive drives the robot forward.
   virtual void set_motor_duty(float left, float right) = 0;
-  // Short brake on both motors (L293D: both inputs of each channel high), until the next
+  // Short brake on both motors (L293D, enable high: both inputs of a channel at one level), until the next
   // set_motor_duty: the back-EMF current stops the wheels faster than coasting at duty 0. A
   // board whose driver cannot brake leaves this default, which coasts.
   virtual void brake_motors() { set_motor_duty(0.0f, 0.0f); }

@@ -57,8 +57,9 @@ __attribute__((used)) const fw::VersionRecord kVersionRecord PROGMEM = {
     {'F', 'L', 'F', 'W', 'V', 'E', 'R', '1'}, fw::kFirmwareMajor, fw::kFirmwareMinor, fw::kFirmwarePatch, 0, "esp8266"};
 // The Arduino core's OTA (espota) on its port 8266. Its password is derived from the robot's key
 // (protocol/espota.py): 32 hex digits of HMAC-SHA256(key, "floorloop ota"); a robot without a key
-// serves no OTA. While the wheels turn ArduinoOTA.handle() is not called, so an invitation goes
-// unanswered and the host reports the robot as moving.
+// serves no OTA. The core answers the invitation and checks the password in its UDP callback, but
+// runs the update (its "OK", the transfer) in ArduinoOTA.handle(), which is not called while the
+// wheels turn: the host hears nothing after its authentication and reports the robot as moving.
 constexpr float kOtaStillRadS = 0.05f;
 bool g_ota_started = false;
 
@@ -229,6 +230,9 @@ void start_ota(const fw::Config& config) {
     char line[48];
     snprintf(line, sizeof line, "ota: update failed (error %u)", static_cast<unsigned>(error));
     g_hal.log(line);
+    // The core's _runUpdate() closed every WiFiUDP (WiFiUDP::stopAll()), the robot protocol's too:
+    // open it again, or a failed update (or a stale one, run after the host gave up) leaves it deaf.
+    g_hal.udp().begin(kUdpPort);
     digitalWrite(pins::kMotorEnable, HIGH);
   });
   ArduinoOTA.begin(false);  // no mDNS responder: the cell file has every robot's address

@@ -19,9 +19,9 @@ import cv2
 import numpy as np
 
 from floorloop.cells.description import CellDescription
-from floorloop.cells.sensor_specs import floor_matrix, station_body
+from floorloop.cells.sensor_specs import floor_matrix, invert, station_body
 from floorloop.host.drivers.errors import DeviceError
-from floorloop.host.vision.board_views import BoardView, board_pose, invert
+from floorloop.host.vision.board_views import BoardView, board_pose
 from floorloop.host.vision.calibration import CalibrationError
 from floorloop.host.vision.hand_eye import HandEyeCalibration, solve_hand_eye
 from floorloop.host.vision.station_frames import StationFrame, locate_station

@@ -15,17 +15,11 @@ import math
 import numpy as np
 
 from floorloop.cells.description import CellDescription
-from floorloop.cells.sensor_specs import floor_matrix, invert, rot_x, station_body, tool_down, translate  # noqa: F401  (the tasks' frames)
+from floorloop.cells.sensor_specs import floor_matrix, invert, station_body, translate
 from floorloop.host.manipulation.calibration_moves import arm_mount, pose_vector
 
 UR5E_REACH_M = 0.85  # from the shoulder, the data sheet's
 UR5E_SHOULDER_M = 0.1625
-
-
-
-
-
-
 
 
 def base_to_world(x_m: float, y_m: float, heading_rad: float) -> np.ndarray:

@@ -15,15 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from floorloop.cells.sensor_specs import tool_down, translate
 from floorloop.host.drivers.station import ChargerDriver
-from floorloop.host.manipulation.cell_frames import (
-    place,
-    reach_problem,
-    station_from_map,
-    tool_down,
-    translate,
-    working_pose,
-)
+from floorloop.host.manipulation.cell_frames import place, reach_problem, station_from_map, working_pose
 from floorloop.host.manipulation.detection import human_distance_m
 from floorloop.host.manipulation.devices import Manipulator
 from floorloop.host.manipulation.workflow import Step, wait_until

@@ -12,10 +12,9 @@ import time
 import numpy as np
 
 from floorloop.cells import zenoh_keys
-from floorloop.cells.sensor_specs import floor_matrix, station_body
+from floorloop.cells.sensor_specs import floor_matrix, invert, station_body, translate
 from floorloop.host.manipulation.calibration_moves import arm_mount, pose_matrix
-from floorloop.host.manipulation.cell_frames import arm_base_to_world, flange_pose, translate
-from floorloop.host.vision.board_views import invert
+from floorloop.host.manipulation.cell_frames import arm_base_to_world, flange_pose
 from floorloop.host.vision.clouds.detector import Detection, detect
 from floorloop.host.vision.clouds.files import frame_points
 from floorloop.host.vision.clouds.models import station_models

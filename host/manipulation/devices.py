@@ -16,12 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from floorloop.cells.description import CellDescription
+from floorloop.cells.sensor_specs import translate
 from floorloop.host.drivers.gripper import RobotiqGripperDriver
 from floorloop.host.drivers.mir import MirClient
 from floorloop.host.drivers.station import ChargerDriver, JobStationDriver, connect_station
 from floorloop.host.drivers.ur import UrDriver
 from floorloop.host.manipulation.calibration_moves import pose_matrix
-from floorloop.host.manipulation.cell_frames import flange_pose, reach_problem, station_from_map, translate
+from floorloop.host.manipulation.cell_frames import flange_pose, reach_problem, station_from_map
 
 VACUUM_OUTPUT, VACUUM_SWITCH_INPUT = 0, 0  # the vacuum module's ejector valve and switch on the tool IO
 SETTLE_S = 0.15

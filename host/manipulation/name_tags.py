@@ -18,16 +18,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from floorloop.cells.sensor_specs import station_body
+from floorloop.cells.sensor_specs import rot_x, station_body, tool_down, translate
 from floorloop.cells.workpiece_specs import FixtureCorner
 from floorloop.host.manipulation.cell_frames import (
     mir_top_in_arm,
     place,
     reach_problem,
-    rot_x,
     station_from_map,
-    tool_down,
-    translate,
     working_pose,
 )
 from floorloop.host.manipulation.charging import detect_step

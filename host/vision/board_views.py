@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from floorloop.cells.sensor_specs import invert  # noqa: F401  (board_views.invert: its callers' name)
+from floorloop.cells.sensor_specs import invert
 from floorloop.host.vision.calibration import CalibrationError, chessboard_object_points, find_chessboard
 
 MAX_EDGE_WIDTH_PX = 3.2  # cv2.estimateChessboardSharpness: mean edge rise (10-90 %) above this is blur

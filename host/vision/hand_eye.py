@@ -26,7 +26,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from floorloop.host.vision.board_views import invert, mean_transform, rotation_angle_rad
+from floorloop.cells.sensor_specs import invert
+from floorloop.host.vision.board_views import mean_transform, rotation_angle_rad
 from floorloop.host.vision.calibration import CalibrationError
 
 METHODS = {"tsai": cv2.CALIB_HAND_EYE_TSAI, "park": cv2.CALIB_HAND_EYE_PARK, "horaud": cv2.CALIB_HAND_EYE_HORAUD,

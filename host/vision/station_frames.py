@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from floorloop.host.vision.board_views import invert, mean_transform, rotation_angle_rad
+from floorloop.cells.sensor_specs import invert
+from floorloop.host.vision.board_views import mean_transform, rotation_angle_rad
 from floorloop.host.vision.calibration import CalibrationError
 from floorloop.host.vision.hand_eye import now_iso
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from floorloop.protocol import ErrorCode, ProtocolError, ReplayWindow, decode_frame
+from floorloop.protocol import ErrorCode, ProtocolError, ReplayWindow, decode_frame, host_link_id
 
 HERE = Path(__file__).resolve().parent.parent
 SPEC = (HERE / "SPEC.md").read_text(encoding="utf-8")
@@ -357,3 +357,13 @@ def test_cobs_spec_example_and_serial_frame():
     decoded = decode_frame(cobs_decode(received[0]), key=KEY, replay=ReplayWindow())
     assert_fields(decoded.message, "SET_TWIST", TWIST_RAW)
     assert decoded.seq == 256 and decoded.timestamp == 1000
+
+
+def test_link_id_derivation_spec_examples():
+    """SPEC.md 4's link_id formula, computed from its text with the standard library, gives the
+    examples it states, and the Python host's host_link_id agrees."""
+    for identity, stated in re.findall(r"`([\w/-]+)` give[s]? (?:link_id )?(\d+)", SPEC):
+        derived = 1 + hmac.new(KEY, b"floorloop link_id " + identity.encode(), hashlib.sha256).digest()[0] % 255
+        print(f"link_id for {identity}: {derived} (SPEC: {stated})")
+        assert derived == int(stated) == host_link_id(KEY, identity)
+    assert len(re.findall(r"`([\w/-]+)` give[s]? (?:link_id )?(\d+)", SPEC)) == 2

@@ -121,15 +121,15 @@ class Esp8266Loader:
         self.exit_to_firmware = False
         self._download: _Download | None = None
         self._ram_download = False
-        self.corrupt_next_block = False  # a fault: line noise in the next data block
+        self.corrupt_blocks = 0  # a fault: a byte flipped in each of the next this many data blocks
 
     def handle(self, packet: bytes) -> list[bytes]:
         if len(packet) < 8 or packet[0] != 0x00:
             return []  # not a command (a READ_FLASH acknowledgement, or noise)
         _, op, size, check = struct.unpack_from("<BBHI", packet)
         data = packet[8:8 + size]
-        if self.corrupt_next_block and op in (FLASH_DATA, FLASH_DEFL_DATA) and len(data) > 16:
-            self.corrupt_next_block = False
+        if self.corrupt_blocks and op in (FLASH_DATA, FLASH_DEFL_DATA) and len(data) > 16:
+            self.corrupt_blocks -= 1
             data = data[:16] + bytes([data[16] ^ 0x20]) + data[17:]
         if op == SYNC:
             if data != SYNC_PAYLOAD:

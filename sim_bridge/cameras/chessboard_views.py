@@ -1,5 +1,5 @@
 """A calibration chessboard held up in front of an emulated camera, at any 3D pose: the views a lab
-intrinsics calibration takes, rendered through the cell camera's own model (sim_bridge/camera.py's
+intrinsics calibration takes, rendered through the cell camera's own model (sim_bridge/cameras/camera_model.py's
 CameraModel: the same pinhole and OpenCV distortion), so that a calibration from them recovers the
 camera's true intrinsics.
 

@@ -2,8 +2,13 @@
 challenge, then the TCP transfer to the host with the robot's acknowledgements. A finished, checked
 image waits in `staged` until the world writes it to the robot's flash and reboots the robot into it.
 
-As the ESP8266 board (firmware/esp8266/main.cpp) does, the robot does not answer an invitation while
-its wheels turn, and refuses a wrong password ("Authentication Failed").
+It keeps the ESP8266 core's states (libraries/ArduinoOTA: idle, waiting for the authentication, update
+to run): the invitation and the password are answered as they arrive (the core does it in its UDP
+receive callback), a wrong password with "Authentication Failed"; the update itself (the "OK", the
+image's size check, the transfer) runs in handle(), which the board (firmware/esp8266/main.cpp) does
+not call while the wheels turn. So a moving robot leaves an authenticated host without an answer, and
+runs the update once it stands; by then that host has given up and the connection back fails. A robot
+that runs no application (in its loader, or an image that did not boot) answers nothing.
 """
 from __future__ import annotations
 
@@ -20,10 +25,15 @@ from floorloop.protocol import espota
 log = logging.getLogger(__name__)
 TRANSFER_TIMEOUT_S = 10.0
 MAX_IMAGE_BYTES = 1_044_464  # the 4m2m layout's sketch area: what the robot has room for
+HANDLE_PERIOD_S = 0.02  # how often the emulated boards call ArduinoOTA.handle() (the real one: every loop)
 
 
 class OtaServer:
-    def __init__(self, address: tuple[str, int], password: str, silent: Callable[[], bool]):
+    """silent(): the robot runs no application, or its wheels turn; silent(moving=False): the first only."""
+
+    IDLE, WAIT_AUTH, RUN_UPDATE = "idle", "wait auth", "run update"
+
+    def __init__(self, address: tuple[str, int], password: str, silent: Callable[..., bool]):
         self.password, self.silent = password, silent
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -35,8 +45,9 @@ class OtaServer:
         self.sock.setblocking(False)
         self.staged: bytes | None = None
         self.refused = 0
-        self._last_nonce: str | None = None
-        self._invitation: tuple[int, int, str] | None = None
+        self.state = self.IDLE
+        self._nonce: str | None = None
+        self._invitation: tuple[tuple[str, int], int, int, str] | None = None  # peer, host port, size, md5
 
     def serve(self) -> None:
         """Answers the datagram waiting (OtaEndpoints calls it when one is)."""
@@ -44,42 +55,52 @@ class OtaServer:
             data, peer = self.sock.recvfrom(512)
         except OSError:
             return
+        if self.silent(moving=False) or self.staged is not None:
+            return  # no application runs to answer (or it is about to reboot into a new image)
         try:
             self._datagram(data, peer)
         except (ValueError, UnicodeDecodeError):
             self.refused += 1
+            self.state = self.IDLE
 
     def _datagram(self, data: bytes, peer: tuple[str, int]) -> None:
-        if data.startswith(f"{espota.COMMAND_AUTH} ".encode()):
-            _, cnonce, response = data.decode("ascii").split()
-            pending = self._invitation
-            if pending is None or self._last_nonce is None:
-                return
-            if response != espota.auth_response(self.password, self._last_nonce, cnonce):
+        if self.state == self.WAIT_AUTH:
+            self.state = self.IDLE
+            parts = data.decode("ascii").split()
+            if len(parts) != 3 or parts[0] != str(espota.COMMAND_AUTH):
+                return  # the core drops back to idle on anything but an authentication
+            if parts[2] != espota.auth_response(self.password, self._nonce, parts[1]):
                 self.refused += 1
                 self.sock.sendto(b"Authentication Failed", peer)
                 return
-            self.sock.sendto(b"OK", peer)
-            self._start_transfer(peer[0], *pending)
+            self.state = self.RUN_UPDATE
             return
+        if self.state != self.IDLE:
+            return  # an update waits for handle(): the core takes no new invitation
         command, port, size, md5 = espota.parse_invitation(data)
-        if command != espota.COMMAND_FLASH or self.silent() or self.staged is not None:
+        if command != espota.COMMAND_FLASH:
             self.refused += 1
-            return  # no answer: the board does not serve OTA while the wheels turn (nor runs while in its loader)
-        if size > MAX_IMAGE_BYTES:
-            self.sock.sendto(b"ERR: image too large", peer)
             return
-        self._invitation = (port, size, md5)
+        self._invitation = (peer, port, size, md5)
         if not self.password:
-            self.sock.sendto(b"OK", peer)
-            self._start_transfer(peer[0], port, size, md5)
+            self.state = self.RUN_UPDATE
             return
-        self._last_nonce = secrets.token_hex(16)
-        self.sock.sendto(f"AUTH {self._last_nonce}".encode(), peer)
+        self._nonce = secrets.token_hex(16)
+        self.sock.sendto(f"AUTH {self._nonce}".encode(), peer)
+        self.state = self.WAIT_AUTH
 
-    def _start_transfer(self, host: str, port: int, size: int, md5: str) -> None:
-        self._invitation, self._last_nonce = None, None
-        threading.Thread(target=self._transfer, args=(host, port, size, md5), daemon=True).start()
+    def handle(self) -> None:
+        """The board's loop calls ArduinoOTA.handle() only while the wheels stand: an authenticated
+        update runs then (its size checked, "OK", the transfer in its own thread)."""
+        if self.state != self.RUN_UPDATE or self.silent():
+            return
+        self.state = self.IDLE
+        peer, port, size, md5 = self._invitation
+        if size > MAX_IMAGE_BYTES:
+            self.sock.sendto(b"ERR: Not Enough Space", peer)  # the core's Update.begin() refuses it
+            return
+        self.sock.sendto(b"OK", peer)
+        threading.Thread(target=self._transfer, args=(peer[0], port, size, md5), daemon=True).start()
 
     def _transfer(self, host: str, port: int, size: int, md5: str) -> None:
         image = bytearray()
@@ -122,8 +143,10 @@ class OtaEndpoints:
 
     def _serve(self) -> None:
         while not self._stop.is_set():
-            for key, _ in self._selector.select(0.2):
+            for key, _ in self._selector.select(HANDLE_PERIOD_S):
                 key.data.serve()
+            for key in list(self._selector.get_map().values()):
+                key.data.handle()
 
     def close(self) -> None:
         self._stop.set()

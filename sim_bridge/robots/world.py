@@ -132,10 +132,10 @@ class SimRobot:
             self.flash.bootloader.pty = None
             self.boot_from_flash()
 
-    def ota_silent(self) -> bool:
-        """The robot answers no OTA invitation: its wheels turn, or it runs no application."""
+    def ota_silent(self, moving: bool = True) -> bool:
+        """No OTA: it runs no application, or (moving) its wheels turn (OtaServer: no update runs then)."""
         off = self.link.faults.cut_until_s == math.inf  # in its loader, or a flashed image that did not boot
-        return off or any(abs(w) > 1e-3 for w in self.body.wheel_speeds_rad_s) or any(self.duty)
+        return off or moving and (any(abs(w) > 1e-3 for w in self.body.wheel_speeds_rad_s) or any(self.duty))
 
     def serve_console(self) -> None:
         """Bytes typed on the console's pty go to the firmware; its lines come back (in bootloader mode
@@ -373,8 +373,8 @@ class World:
 
         kinds: link (loss, latency_s, jitter_s, duplicate, reorder), link_cut (duration_s),
         reboot, battery (state_of_charge), wheel_stall (wheel: left|right, duration_s), bootloader (the
-        robot resets into its ROM loader on its console pty), flash_line_noise (a byte of the next flash
-        data block arrives flipped), ota_brick (the next image flashed does not boot: the robot stays
+        robot resets into its ROM loader on its console pty), flash_line_noise (a byte flipped in each of
+        the next `blocks` (1) flash data blocks), ota_brick (the next image flashed does not boot: the robot stays
         silent); and the
         kinds of registered fault_handlers, by prefix (camera_...: see cameras.py).
         """
@@ -403,7 +403,7 @@ class World:
         elif kind == "bootloader":
             robot.enter_bootloader()
         elif kind == "flash_line_noise":
-            robot.flash.bootloader.loader.corrupt_next_block = True
+            robot.flash.bootloader.loader.corrupt_blocks = int(fault.get("blocks", 1))
         elif kind == "ota_brick":
             robot.bricked = True
         else:

@@ -37,7 +37,7 @@ class ChargingStation:
     input_register_count = 6
     device_type = CHARGER_TYPE
 
-    # 26.4 A: the charger current sim_bridge/mir_base.py charges its battery with
+    # 26.4 A: the charger current sim_bridge/mir/base.py charges its battery with
     def __init__(self, spec: ChargerSpec = ChargerSpec(), current_limit_a: float = 26.4):
         self.spec = spec
         self._lock = threading.RLock()

@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 
 from floorloop.cells.description import load_cell
+from floorloop.cells.sensor_specs import invert, tool_down, translate
 from floorloop.sim_bridge.end_effectors.robotiq_2f85 import Robotiq2F85
 from floorloop.sim_bridge.end_effectors.vacuum_tool import VacuumTool
 from floorloop.sim_bridge.stations.charging_station import ChargingStation
 from floorloop.sim_bridge.stations.job_stations import LaserCutter, PrintingMachine
-from floorloop.sim_bridge.workpieces.planar import invert, on_surface, planar, tool_down, translate
+from floorloop.sim_bridge.workpieces.planar import on_surface, planar
 from floorloop.sim_bridge.workpieces.world import Workpieces
 
 DT = 0.01

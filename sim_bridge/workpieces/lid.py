@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
+from floorloop.cells.sensor_specs import rot_x, translate
 from floorloop.cells.workpiece_specs import LidSpec
-from floorloop.sim_bridge.workpieces.planar import rot_x, translate
 
 
 class Lid:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from floorloop.cells.sensor_specs import floor_matrix, invert, rot_x, tool_down, translate  # noqa: F401  (the workpieces' frames)
+from floorloop.cells.sensor_specs import floor_matrix
 
 
 def planar(matrix: np.ndarray) -> tuple[float, float, float]:

@@ -13,8 +13,9 @@ import math
 
 import numpy as np
 
+from floorloop.cells.sensor_specs import invert, translate
 from floorloop.cells.workpiece_specs import PlugSpec
-from floorloop.sim_bridge.workpieces.planar import invert, tilt_rad, translate
+from floorloop.sim_bridge.workpieces.planar import tilt_rad
 
 HOLDER, GRIPPER, INSERTING, SEATED, DROPPED = "holder", "gripper", "inserting", "seated", "dropped"
 JAMMED = "jammed"  # in the gripper, its pins against the socket's face: latched until lifted off it

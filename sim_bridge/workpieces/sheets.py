@@ -21,8 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from floorloop.cells.sensor_specs import invert
 from floorloop.cells.workpiece_specs import FixtureCorner, SheetSpec, VacuumModuleSpec
-from floorloop.sim_bridge.workpieces.planar import invert, on_surface, planar, tilt_rad
+from floorloop.sim_bridge.workpieces.planar import on_surface, planar, tilt_rad
 
 BLANK, PRINTED, CUT, SURPLUS = "blank", "printed", "cut", "surplus"
 

@@ -23,10 +23,10 @@ from collections.abc import Callable
 import numpy as np
 
 from floorloop.cells.description import CellDescription
-from floorloop.cells.sensor_specs import floor_matrix, station_body
+from floorloop.cells.sensor_specs import floor_matrix, invert, station_body, tool_down, translate
 from floorloop.sim_bridge.workpieces import plug as plug_states
 from floorloop.sim_bridge.workpieces.lid import Lid
-from floorloop.sim_bridge.workpieces.planar import invert, on_surface, planar, tilt_rad, tool_down, translate
+from floorloop.sim_bridge.workpieces.planar import on_surface, planar, tilt_rad
 from floorloop.sim_bridge.workpieces.plug import Plug
 from floorloop.sim_bridge.workpieces.sheets import (
     PRINTED,

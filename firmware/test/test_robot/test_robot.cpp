@@ -338,6 +338,30 @@ TEST_F(RobotTest, NewStreamsEvictTheLeastRecentlyUsedWithoutReopeningIt) {
   EXPECT_EQ(replies_of(proto::Ack::kId).size(), 1u);
 }
 
+// The ESP8266 board sets STATIC_IP_REJECTED at boot when WiFi.config() or the check before it
+// refused the stored address (esp8266/main.cpp): TELEMETRY carries it, and the control loop's own
+// fault handling leaves it set until the next boot.
+TEST_F(RobotTest, BoardFaultsShowInTelemetryUntilTheNextBoot) {
+  sim_.robot().set_board_fault(proto::fault::kStaticIpRejected, true);
+  send(proto::Ping{});  // a signed frame: telemetry starts
+  send(twist(0.2f, 0.0f, 0.2f));
+  run_for(0.6);  // drives, the command expires, the robot stops
+  auto telemetry = replies_of(proto::Telemetry::kId);
+  ASSERT_GE(telemetry.size(), 10u);
+  for (const auto& view : telemetry) {
+    proto::Telemetry t;
+    ASSERT_TRUE(proto::read_message(view, &t));
+    EXPECT_TRUE(t.fault_flags & proto::fault::kStaticIpRejected);
+  }
+  proto::Telemetry last;
+  ASSERT_TRUE(proto::read_message(telemetry.back(), &last));
+  EXPECT_TRUE(last.fault_flags & proto::fault::kCommandExpired);
+  printf("board fault in %zu TELEMETRY frames, last fault_flags 0x%04x\n", telemetry.size(),
+         static_cast<unsigned>(last.fault_flags));
+  sim_.boot();
+  EXPECT_FALSE(sim_.robot().fault_flags() & proto::fault::kStaticIpRejected);
+}
+
 TEST(ProvisioningTest, ConfigDefaultsClearsOnceAConfigIsStored) {
   fw::sitl::SitlRobot sim;
   sim.boot();  // empty flash

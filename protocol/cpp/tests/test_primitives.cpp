@@ -125,6 +125,26 @@ TEST(Crc16, IncrementalMatchesOneShot) {
   EXPECT_EQ(bytewise, whole);
 }
 
+// Every length and start offset against the polynomial bit by bit: the host build's eight-byte
+// steps (FLOORLOOP_CRC16_BYTE_TABLE) and their byte-wise tail, and the firmware's nibble table.
+TEST(Crc16, MatchesBitwiseAtEveryLengthAndOffset) {
+  Lcg rng{7};
+  Bytes data(160);
+  for (auto& b : data) b = rng.next_byte();
+  for (size_t offset = 0; offset < 8; ++offset) {
+    for (size_t len = 0; offset + len <= data.size(); ++len) {
+      uint16_t reference = fp::kCrcInit;
+      for (size_t i = offset; i < offset + len; ++i) {
+        reference = static_cast<uint16_t>(reference ^ data[i]);
+        for (int bit = 0; bit < 8; ++bit) {
+          reference = static_cast<uint16_t>((reference & 1) ? (reference >> 1) ^ 0x8408 : reference >> 1);
+        }
+      }
+      ASSERT_EQ(fp::crc16(data.data() + offset, len), reference) << "offset " << offset << " length " << len;
+    }
+  }
+}
+
 // ---------------------------------------------------------------- SHA-256
 
 TEST(Sha256, FipsAbc) {

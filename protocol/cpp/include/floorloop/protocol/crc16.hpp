@@ -23,25 +23,33 @@ inline constexpr uint16_t kCrcNibbleTable[16] = {
 };
 
 #if defined(FLOORLOOP_CRC16_BYTE_TABLE)
-// A host build may trade 512 bytes of table for one lookup per byte instead of two (the host's C
-// ABI library does, protocol/cpp/CMakeLists.txt); built from the nibble table at compile time, so
-// both give the same CRC (checked below). The firmware keeps the nibble table.
-struct CrcByteTable {
-  uint16_t entry[256];
+// A host build may trade 4 KiB of tables for speed (the host's C ABI library does,
+// protocol/cpp/CMakeLists.txt): one lookup per byte instead of two, and eight bytes per step
+// (slicing-by-8: entry[k][b] is byte b followed by k zero bytes), since a byte at a time is bound by
+// the lookup chain's latency, not the table. Built from the nibble table at compile time, so both
+// give the same CRC (checked below). The firmware keeps the nibble table.
+struct CrcSliceTables {
+  uint16_t entry[8][256];
 };
 
-inline constexpr CrcByteTable make_crc_byte_table() {
-  CrcByteTable table = {};
+inline constexpr CrcSliceTables make_crc_slice_tables() {
+  CrcSliceTables table = {};
   for (unsigned byte = 0; byte < 256; ++byte) {
     uint16_t crc = static_cast<uint16_t>(byte);
     crc = static_cast<uint16_t>((crc >> 4) ^ kCrcNibbleTable[crc & 0x0F]);
     crc = static_cast<uint16_t>((crc >> 4) ^ kCrcNibbleTable[crc & 0x0F]);
-    table.entry[byte] = crc;
+    table.entry[0][byte] = crc;
+  }
+  for (unsigned k = 1; k < 8; ++k) {
+    for (unsigned byte = 0; byte < 256; ++byte) {
+      const uint16_t prev = table.entry[k - 1][byte];
+      table.entry[k][byte] = static_cast<uint16_t>((prev >> 8) ^ table.entry[0][prev & 0xFF]);
+    }
   }
   return table;
 }
 
-inline constexpr CrcByteTable kCrcByteTable = make_crc_byte_table();
+inline constexpr CrcSliceTables kCrcSliceTables = make_crc_slice_tables();
 #endif
 
 }  // namespace detail
@@ -49,7 +57,7 @@ inline constexpr CrcByteTable kCrcByteTable = make_crc_byte_table();
 // Feeds one byte into a running CRC. Reflected, so the low nibble goes first.
 inline constexpr uint16_t crc16_accumulate(uint16_t crc, uint8_t byte) {
 #if defined(FLOORLOOP_CRC16_BYTE_TABLE)
-  return static_cast<uint16_t>((crc >> 8) ^ detail::kCrcByteTable.entry[(crc ^ byte) & 0xFF]);
+  return static_cast<uint16_t>((crc >> 8) ^ detail::kCrcSliceTables.entry[0][(crc ^ byte) & 0xFF]);
 #else
   crc = static_cast<uint16_t>((crc >> 4) ^
                               detail::kCrcNibbleTable[(crc ^ byte) & 0x0F]);
@@ -62,7 +70,16 @@ inline constexpr uint16_t crc16_accumulate(uint16_t crc, uint8_t byte) {
 // Continues a running CRC over `len` bytes; start from kCrcInit.
 inline constexpr uint16_t crc16_update(uint16_t crc, const uint8_t* data,
                                        size_t len) {
-  for (size_t i = 0; i < len; ++i) crc = crc16_accumulate(crc, data[i]);
+  size_t i = 0;
+#if defined(FLOORLOOP_CRC16_BYTE_TABLE)
+  const auto& t = detail::kCrcSliceTables.entry;
+  for (; len - i >= 8; i += 8) {
+    const uint8_t* d = data + i;
+    crc = static_cast<uint16_t>(t[7][(d[0] ^ crc) & 0xFF] ^ t[6][(d[1] ^ (crc >> 8)) & 0xFF] ^ t[5][d[2]] ^
+                                t[4][d[3]] ^ t[3][d[4]] ^ t[2][d[5]] ^ t[1][d[6]] ^ t[0][d[7]]);
+  }
+#endif
+  for (; i < len; ++i) crc = crc16_accumulate(crc, data[i]);
   return crc;
 }
 
