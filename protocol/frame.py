@@ -38,6 +38,7 @@ _CRC_SIGNATURE = struct.Struct("<HBIH")
 _PAYLOAD_SIZES = {msg_id: (cls.fixed_size(), cls.max_size()) for msg_id, cls in MESSAGES_BY_ID.items()}
 _EXTRA_BYTE = [bytes([b]) for b in range(256)]  # the schema seed as the CRC's last input byte
 _EPOCH_2025_S = 1735689600  # 2025-01-01T00:00:00Z
+_new = object.__new__
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,12 @@ def _decode_checked(data: bytes, key: bytes | None, replay: ReplayWindow | None)
         if replay is not None:
             replay.check(link_id, timestamp)
     message, raw = payload_codec(cls)[1](data[HEADER_SIZE:crc_end])
-    return Frame(message, seq, robot_id, signed, link_id, timestamp, compat), raw
+    # As the message decoders do: the instance's dict filled at once, not the frozen dataclass's
+    # __init__ (an object.__setattr__ per field, a tenth of a signed round trip).
+    frame = _new(Frame)
+    frame.__dict__.update({"message": message, "seq": seq, "robot_id": robot_id, "signed": signed,
+                           "link_id": link_id, "timestamp": timestamp, "compat_flags": compat})
+    return frame, raw
 
 
 def decode_frame(data: bytes, key: bytes | None = None, replay: ReplayWindow | None = None) -> Frame:

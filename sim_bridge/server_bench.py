@@ -259,6 +259,8 @@ def answered_burst(probe: Callable, address, clients: int) -> float:
 
 
 def _ms(values: list[float]) -> str:
+    if not values:
+        return "none answered"
     ordered = sorted(values)
     return (f"median {statistics.median(ordered) * 1000:.1f} ms, p99 {ordered[int(0.99 * (len(ordered) - 1))] * 1000:.1f}"
             f" ms, max {ordered[-1] * 1000:.1f} ms")
@@ -293,26 +295,38 @@ def measure_tcp(name: str, address, probe: Callable, cap: int, deadline_s: float
 
 
 def measure_rtu(path: str) -> None:
+    """A master's status read, idle and 20 ms after each burst of garbage. The slave frames by silence as
+    its thread sees it: when the thread is not scheduled within the gap, garbage and request arrive as
+    one frame with a bad CRC and get no answer, as on a bus; the master asks again (counted as lost)."""
     read_status = bytes.fromhex("090407D00003")
     rng = random.Random(3)
-    with serial.Serial(path, 115200, timeout=2.0) as line:
-        def probe(_address) -> None:
+    lost = 0
+    with serial.Serial(path, 115200, timeout=0.5) as line:
+        def ask() -> bool:
             line.reset_input_buffer()
             line.write(read_status + crc16_modbus(read_status))
             reply = line.read(11)
-            assert reply[:3] == bytes([9, 4, 6]) and crc16_modbus(reply[:-2]) == reply[-2:], reply.hex()
+            return reply[:3] == bytes([9, 4, 6]) and crc16_modbus(reply[:-2]) == reply[-2:]
+
+        def probe(_address) -> None:
+            assert ask(), "the gripper did not answer a status read on a quiet line"
 
         def after_garbage(_address) -> None:
+            nonlocal lost
             line.write(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200))))
             time.sleep(0.02)  # the silence that ends the garbage frame
             started = time.perf_counter()
-            probe(None)
+            if not ask():
+                lost += 1
+                probe(None)   # asked again after the master's timeout: the line must answer now
+                return
             took.append(time.perf_counter() - started)
         idle = timed(probe, None)
         took: list[float] = []
         timed(after_garbage, None)
     print(f"gripper RTU line: idle {_ms(idle)}; after each garbage burst {_ms(took)}; "
-          f"{sum(t >= BAR_S for t in took)} of {len(took)} over the {BAR_S * 1000:.0f} ms bar", flush=True)
+          f"{sum(t >= BAR_S for t in took)} of {len(took)} over the {BAR_S * 1000:.0f} ms bar; {lost} of {PROBES} "
+          "merged with the garbage (no answer, asked again and answered)", flush=True)
 
 
 def main() -> None:

@@ -13,6 +13,7 @@ import zenoh
 from floorloop.cells import zenoh_keys
 from floorloop.cells.zenoh_config import zenoh_config
 from floorloop.host.vision.camera_sources import (
+    CameraSource,
     CameraSourceError,
     ImageFolder,
     ReplaySource,
@@ -211,3 +212,28 @@ def test_zenoh_source_survives_garbage_and_keeps_the_newest_frame(free_tcp_port)
         assert latest.frame_id == 2 and frame_index(latest.image) == 2
         assert source.frames_rejected >= len(bad)
         source.close()
+
+
+def test_every_source_is_a_camera_source(video, tmp_path, free_tcp_port):
+    """The declared CameraSource protocol is what each kind of source is, so a consumer typed on it takes
+    any of them; something without close() or the counters is not one."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port}"
+    with zenoh_session(listen=endpoint) as session:
+        sources = [ZenohCameraSource(session, zenoh_keys.camera_frame("test")), VideoCaptureSource("cam0", str(video)),
+                   ReplaySource(ImageFolder(write_folder(tmp_path / "f", ["0.png", "1.png"]), "cam0", rate_hz=RATE_HZ),
+                                speed=None)]
+        try:
+            for source in sources:
+                assert isinstance(source, CameraSource), type(source).__name__
+                assert isinstance(source.latest(), dict)
+        finally:
+            for source in sources:
+                source.close()
+
+    class NewestOnly:
+        frames_received = frames_rejected = 0
+
+        def latest(self) -> dict:
+            return {}
+
+    assert not isinstance(NewestOnly(), CameraSource)

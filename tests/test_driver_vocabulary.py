@@ -60,6 +60,17 @@ def test_the_robot_driver_closes_only_the_transport_it_opened():
     assert own.transport.sock.fileno() == -1
 
 
+def test_the_link_statistics_keep_only_the_newest_round_trips():
+    """A driver runs for days: its RTT samples are a window of the newest, not a list that grows."""
+    stats = robot.LinkStats()
+    rtts_s = [i * 1e-4 for i in range(3 * robot.RTT_SAMPLES)]
+    for rtt_s in rtts_s:
+        stats.rtt_samples_s.append(rtt_s)
+    newest = rtts_s[-robot.RTT_SAMPLES:]
+    assert list(stats.rtt_samples_s) == newest
+    assert stats.median_rtt_s == newest[len(newest) // 2]
+
+
 @pytest.fixture
 def restore_log_level():
     logger = logging.getLogger("floorloop")

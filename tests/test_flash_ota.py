@@ -1,5 +1,6 @@
 """OTA updates (ArduinoOTA's espota protocol) of emulated robots: one robot, a wrong password, a
-robot that does not come back (the rollout stops at it), and the six robots of the reference cell
+driving robot (no update while the wheels turn), a robot that does not come back (the rollout stops
+at it; at the canary, before any other robot is touched), and the six robots of the reference cell
 flashed (canary, then three at a time) and then driven."""
 import threading
 import time

@@ -62,6 +62,18 @@ def test_esptool_writes_verifies_and_reads_the_chip(chip, tmp_path):
     assert config_untouched(loader.loader.flash)
 
 
+def test_the_rom_loader_alone_writes_the_image(chip, tmp_path):
+    """--no-stub: esptool talks to the ROM's own FLASH_BEGIN/DATA/END (uncompressed, 1 kB blocks)."""
+    loader, pty = chip
+    image = make_image((0, 2, 0), 20_000, seed=3)
+    (tmp_path / "fw.bin").write_bytes(image)
+    written = esptool(pty, "--no-stub", "write-flash", "0x0", str(tmp_path / "fw.bin"))
+    assert written.returncode == 0, written.stdout + written.stderr
+    assert "Wrote 20000 bytes at 0x00000000" in written.stdout and not loader.loader.stub
+    assert loader.loader.flash.read(0, len(image)) == image
+    assert config_untouched(loader.loader.flash)
+
+
 def test_a_corrupted_block_is_refused_and_retried(chip, tmp_path):
     """Line noise in a block: the stub's checksum check refuses it (0xC1), esptool sends it again."""
     loader, pty = chip

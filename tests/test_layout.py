@@ -93,9 +93,9 @@ def test_emulated_device_families_do_not_reach_into_each_other(family):
 
 
 def test_long_files_say_why():
-    """A Python file over ~450 lines says in its docstring why it is not split."""
+    """A Python file over ~450 lines says in its docstring why it is not split (firmware/'s scripts too)."""
     unexplained = []
-    for path in python_files(*PYTHON_FOLDERS):
+    for path in python_files(*PYTHON_FOLDERS, "firmware"):
         relative = str(path.relative_to(REPO))
         if relative in GENERATED or len(path.read_text().splitlines()) <= LONG_FILE_LINES:
             continue

@@ -1,11 +1,13 @@
 """The host's MiR driver on vendor-shaped payloads (tests/fixtures/mir_payloads.json) served through an
 httpx.MockTransport: what it parses, what it sends, its error kinds, and its retry rules (backoff on
-connection errors and 503, never a repeated POST that may have reached the robot)."""
+connection errors and 503, never a repeated POST that may have reached the robot); and its timeout on a
+real socket that nobody answers."""
 from __future__ import annotations
 
 import copy
 import json
 import math
+import socket
 from pathlib import Path
 
 import httpx
@@ -153,3 +155,17 @@ def test_close_releases_the_connections_and_the_client_works_as_a_context_manage
         assert mir.status().robot_name == "Miriam"
     with pytest.raises(RuntimeError):
         mir.status()
+
+
+def test_a_robot_that_accepts_and_never_answers_times_out_and_is_retried():
+    """The timeout on a real socket: the kernel accepts the connection (listen backlog), nobody reads the
+    request or answers it; each attempt ends at timeout_s as a read timeout, a GET is retried."""
+    with socket.create_server(("127.0.0.1", 0)) as silent:
+        sleeps: list[float] = []
+        mir = MirClient(f"http://127.0.0.1:{silent.getsockname()[1]}", "Distributor", "distributor", timeout_s=0.3,
+                        retries=2, backoff_s=0.01, sleep=sleeps.append)
+        with pytest.raises(MirConnectionError) as silence:
+            mir.status()
+        mir.close()
+    assert "ReadTimeout" in str(silence.value) or "timed out" in str(silence.value), silence.value
+    assert sleeps == [0.01, 0.02]  # three attempts, each ended by its timeout

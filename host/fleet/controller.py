@@ -39,6 +39,7 @@ from floorloop.host.fleet.local_planners import make_local_planner
 from floorloop.host.fleet.path_planner import Box, PathPlanner
 from floorloop.host.fleet.tracking import ClockMapping, Pose, RobotTrack, TrackGains
 from floorloop.host.vision.calibration import CameraCalibration
+from floorloop.host.vision.camera_sources import CameraSource
 from floorloop.host.vision.perception import CameraPerception
 from floorloop.protocol.tables import Fault, ParamId
 
@@ -103,7 +104,7 @@ class TrackedRobot:
 
 
 class FleetController:
-    def __init__(self, cell: CellDescription, source, drivers: dict[int, RobotDriver],
+    def __init__(self, cell: CellDescription, source: CameraSource, drivers: dict[int, RobotDriver],
                  calibrations: dict[str, CameraCalibration], settings: FleetSettings = FleetSettings(),
                  recorder=None, camera_clocks: dict | None = None):
         """camera_clocks: camera name -> its clock (to_host(stamp_s, arrival_s)), e.g. a ReferenceClock;
@@ -214,7 +215,8 @@ class FleetController:
     def _poll_while_idle(self) -> None:
         """Between missions the drivers are serviced all the same, so the link state, battery and round
         trip stay true at idle: each is polled as soon as a frame arrives (a round trip is then the
-        protocol's, not a wait for the next tick), and at the control rate for the heartbeat."""
+        protocol's, not a wait for the next tick), and at the control rate for the heartbeat; a recording
+        gets their state (estimates, telemetry, link) at record_period_s, as during missions."""
         sockets = [s for s in (getattr(d.transport, "sock", None) for d in self.drivers.values()) if s is not None]
         period = 1.0 / self.settings.control_rate_hz
         while not self._stop.is_set():
@@ -224,6 +226,10 @@ class FleetController:
                 select.select(sockets, [], [], period)
             if not self._missions_running:
                 self.poll_robots()
+                now = time.monotonic()
+                if now - self._last_record_s >= self.settings.record_period_s:
+                    self._last_record_s = now
+                    self._record_state(self.poses())
 
     def poll_robots(self) -> None:
         """Telemetry into the tracks; after a robot's reboot, its telemetry rate again."""

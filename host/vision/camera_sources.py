@@ -1,4 +1,5 @@
-"""Camera sources behind one interface: latest() gives the newest frame of each camera, close() stops.
+"""Camera sources behind one interface, the CameraSource protocol: latest() gives the newest frame of
+each camera, close() stops.
 
 - ZenohCameraSource: frames published on zenoh in protocol/camera_frames.py's format (emulated
   cameras, or a real camera's publisher); the timestamp is the publisher's (the emulator's: the
@@ -23,6 +24,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -35,6 +37,23 @@ _NUMBER = re.compile(r"\d+(?:\.\d+)?")
 
 class CameraSourceError(RuntimeError):
     """A camera that cannot be opened, or a recording that cannot be replayed."""
+
+
+@runtime_checkable
+class CameraSource(Protocol):
+    """What a consumer of camera frames (the fleet controller, the benches, the UI) may rely on, whatever
+    the frames come from: zenoh, a live device, a recording."""
+
+    frames_received: int  # frames taken in
+    frames_rejected: int  # frames refused (undecodable, unreadable, empty)
+
+    def latest(self) -> dict[str, CameraFrame]:
+        """The newest frame of each camera seen so far, by camera name (a copy: safe to keep)."""
+        ...
+
+    def close(self) -> None:
+        """Stops receiving (and releases a device or a subscription)."""
+        ...
 
 
 class _NewestFrames:

@@ -22,7 +22,7 @@ set_target_properties(floorloop_protocol_c PROPERTIES
   VISIBILITY_INLINES_HIDDEN ON)
 floorloop_strict(floorloop_protocol_c)
 # On the host the codec hashes with OpenSSL's SHA-256 (sha256_openssl.hpp, the CPU's SHA extensions)
-# and computes the CRC a byte at a time (crc16.hpp); the firmware, and every firmware build here,
+# and computes the CRC eight bytes a step (crc16.hpp); the firmware, and every firmware build here,
 # keeps the portable SHA-256 and the nibble-table CRC.
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)
 set(FLOORLOOP_HOST_CODEC FLOORLOOP_SHA256_OPENSSL FLOORLOOP_CRC16_BYTE_TABLE)
@@ -62,7 +62,7 @@ target_link_libraries(protocol_codec_test
 floorloop_strict(protocol_codec_test)
 gtest_discover_tests(protocol_codec_test)
 
-# The same primitive and vector tests on the host back-ends (OpenSSL's SHA-256, the byte-table CRC).
+# The same primitive and vector tests on the host back-ends (OpenSSL's SHA-256, the sliced-table CRC).
 foreach(test primitives codec)
   add_executable(protocol_${test}_openssl_test tests/test_${test}.cpp)
   target_link_libraries(protocol_${test}_openssl_test

@@ -3,7 +3,9 @@
     python -m floorloop.protocol.fuzz.compare --seconds 120
 
 For each target (the decoder, the stateful robot target) both engines start from the same seeds
-(the shared vectors and the repo's corpus) at the same time, one core each, both with ASan and UBSan
+(the generated ones: the shared vectors and the robot sequences; with --repo-corpus also the repo's
+minimised corpus, which already reaches nearly everything, so the engines' coverage would not
+differ) at the same time, one core each, both with ASan and UBSan
 (AFL++ through afl-clang-fast++ and its libFuzzer driver, so the harness is the same file). After
 the budget each engine's corpus (AFL++'s queue) is replayed through the coverage build, and the
 table gives executions, executions/s, line coverage of the target's file and findings. AFL++ does
@@ -36,12 +38,12 @@ def afl_stats(out: Path) -> dict[str, str]:
     return stats
 
 
-def compare(name: str, seconds: int) -> list[tuple]:
+def compare(name: str, seconds: int, repo_corpus: bool = False) -> list[tuple]:
     work = BUILD / "compare" / name
     shutil.rmtree(work, ignore_errors=True)
     seeds, lib_corpus, afl_out = work / "seeds", work / "libfuzzer", work / "afl"
     seed_corpus(name, seeds)
-    for path in CPP_TARGETS[name].repo_corpus.glob("*"):
+    for path in CPP_TARGETS[name].repo_corpus.glob("*") if repo_corpus else ():
         shutil.copy(path, seeds / f"repo-{path.name}")
     shutil.copytree(seeds, lib_corpus)
     afl = subprocess.Popen(["afl-fuzz", "-V", str(seconds), "-i", str(seeds), "-o", str(afl_out), "--",
@@ -70,9 +72,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=int, default=120, help="budget per engine and target")
     parser.add_argument("targets", nargs="*", default=list(CPP_TARGETS), help="some of " + ", ".join(CPP_TARGETS))
+    parser.add_argument("--repo-corpus", action="store_true", help="start from the repo's corpus too")
     args = parser.parse_args(argv)
-    rows = [row for name in args.targets for row in compare(name, args.seconds)]
-    print(f"\nlibFuzzer vs AFL++, {args.seconds} s each, both running at once (one core each), ASan + UBSan")
+    rows = [row for name in args.targets for row in compare(name, args.seconds, args.repo_corpus)]
+    start = "the generated seeds and the repo's corpus" if args.repo_corpus else "the generated seeds"
+    print(f"\nlibFuzzer vs AFL++, {args.seconds} s each from {start}, both running at once (one core each), "
+          "ASan + UBSan")
     print(f"{'engine':10s} {'target':11s} {'executions':>11s} {'exec/s':>8s} {'line coverage':>22s}  findings")
     for engine, name, runs, rate, cov, file, finding in rows:
         print(f"{engine:10s} {name:11s} {runs:11d} {rate:8d} {cov:8.1f} % {file:12s}  {finding}")

@@ -11,6 +11,7 @@
 //   - no duty while an ESTOP is latched;
 //   - no frame acted on twice, across reboots (a hash set of acted frames);
 //   - the stored replay mark is at or above every timestamp accepted for this robot while flash works;
+//   - a frame whose mark could not be stored is not acted on: at most a NACK(STORAGE_FAILED) answers it;
 //   - every frame the robot sends verifies under its key, fresh on one host-side window kept across
 //     the robot's reboots (its transmit counter never repeats);
 //   - no heap use inside the robot (a sanitizer malloc hook), and ASan/UBSan clean.
@@ -234,7 +235,14 @@ struct Harness {
     require(fw::deserialize_config(hal.storage, hal.stored, &stored) == fw::ConfigStatus::kLoaded);
     // While flash works the mark covers every accepted timestamp.
     if (!hal.storage_fails) require(stored.rx_replay_mark >= view.timestamp);
-    if (stored.rx_replay_mark < view.timestamp) return;  // refused: NACK(STORAGE_FAILED)
+    if (stored.rx_replay_mark < view.timestamp) {
+      // Refused, not acted on: the only answer it may draw is NACK(STORAGE_FAILED) (or none, when
+      // the NACK budget or the robot's own counter write ran out).
+      require(hal.last_reply_msg == 0 ||
+              (hal.last_reply_msg == fp::Nack::kId && hal.last_reply_about == view.msg_id &&
+               hal.last_nack_reason == static_cast<uint8_t>(fp::Error::kStorageFailed)));
+      return;
+    }
     const uint64_t h = hash(frame, len);
     for (size_t i = 0; i < acted_count; ++i) require(acted[i] != h);  // never acted on twice
     if (acted_count < kActedSlots) acted[acted_count++] = h;

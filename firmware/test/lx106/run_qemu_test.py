@@ -25,6 +25,10 @@ Steps:
    counted and broken down by function (every --profile-every'th step), as a cross-check.
 4. Print the ELF's text/data/bss, instructions per step, and the implied CPU share at 200 Hz on an
    80 MHz ESP8266, then PASS or FAIL (exit status 1 on FAIL, 2 on a build or run error).
+
+Not split: it is one standalone script that `make test-lx106` runs by path with the system python3,
+outside the floorloop package (the firmware has no Python package to put a second module in), and
+its four steps share one set of arguments, one build directory and one report.
 """
 from __future__ import annotations
 
