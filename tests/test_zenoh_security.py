@@ -23,6 +23,7 @@ from floorloop.host.vision.camera_sources import ZenohCameraSource
 from floorloop.protocol.camera_frames import CameraFrame, Encoding, encode_frame
 from floorloop.sim_bridge.robots.world import World
 from floorloop.sim_bridge.runner import SimRunner
+from floorloop.tools.calibrate import frame_from_zenoh
 from floorloop.tools.cell_session import zenoh_client
 
 SECURED = """
@@ -161,6 +162,15 @@ def test_only_cameras_publish_frames_and_only_the_operator_injects_faults(tmp_pa
             time.sleep(0.05)
         print("frames the host accepted:", sorted(source.latest()))
         assert set(source.latest()) == {"cam-by-camera-1"}
+
+        # floorloop calibrate joins the secured cell with the cell file and its secrets, as the host does
+        # (the camera keeps publishing: a subscriber sees only frames published after it joined).
+        with ThreadPoolExecutor(1) as pool:
+            taken = pool.submit(frame_from_zenoh, endpoint, "cam1", 5.0, cell, str(identities["operator"]))
+            while not taken.done():
+                joined["camera-1"].put(zenoh_keys.camera_frame(cell.name, "cam1"), frame("cam1", 7))
+                time.sleep(0.05)
+        assert taken.result().shape == (8, 8) and taken.result()[0, 0] == 7
 
         # Faults: only the operator's query reaches the control keys.
         before = battery_v(runner, 2)

@@ -22,6 +22,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from importlib.metadata import version
 from pathlib import Path
 
 from floorloop.protocol import ProtocolError, decode_frame
@@ -210,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="time per fuzzer")
     args = parser.parse_args(argv)
     rows = []
-    for name, run in (("floorloop fuzz", run_ours), ("boofuzz 0.4.2", run_boofuzz)):
+    for name, run in (("floorloop fuzz", run_ours), (f"boofuzz {version('boofuzz')}", run_boofuzz)):
         with tempfile.TemporaryDirectory() as tmp, running_sitl_robot(Path(tmp) / "robot.cfg") as sitl:
             provision_robot(sitl, Path(tmp))
             cases, elapsed, tally = run(sitl.udp, args.seconds)

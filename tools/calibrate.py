@@ -38,7 +38,6 @@ import zenoh
 
 from floorloop.cells import zenoh_keys
 from floorloop.cells.description import DEFAULT_CELL, CellDescription, CellFileError, load_cell
-from floorloop.cells.zenoh_config import zenoh_config
 from floorloop.host.vision.calibration import (
     DEFAULT_SQUARE_M,
     DEFAULT_SQUARES,
@@ -54,6 +53,7 @@ from floorloop.host.vision.calibration import (
 from floorloop.host.vision.camera_sources import IMAGE_SUFFIXES, ZenohCameraSource
 from floorloop.host.vision.localization import detect_markers, make_detector
 from floorloop.host.vision.overlap import feature_cross_check, marker_agreement, pairwise_overlaps
+from floorloop.tools.cell_session import zenoh_client
 
 ZENOH_WAIT_S = 15.0
 
@@ -107,9 +107,11 @@ def intrinsics_command(args) -> int:
     return 0
 
 
-def zenoh_session(endpoint: str) -> zenoh.Session:
+def zenoh_session(endpoint: str, cell: CellDescription | None = None, secrets_path: str | None = None) -> zenoh.Session:
+    """A client of the cell's zenoh, secured as its [zenoh] says (a cell's TLS and user/password need this
+    host's identity from the secrets file)."""
     try:
-        return zenoh.open(zenoh_config(connect=[endpoint]))
+        return zenoh_client(endpoint, cell, secrets_path)
     except zenoh.ZError as error:
         raise CalibrationError(f"zenoh endpoint {endpoint!r}: {str(error).split(' at /')[0]}") from error
 
@@ -117,7 +119,7 @@ def zenoh_session(endpoint: str) -> zenoh.Session:
 def capture_command(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    session = zenoh_session(args.zenoh)
+    session = zenoh_session(args.zenoh, read_cell(args.cell) if args.cell else None, args.secrets)
     try:
         key = (zenoh_keys.arm_camera_frame if args.manipulator else zenoh_keys.camera_frame)("*", args.camera)
         source = ZenohCameraSource(session, key)
@@ -138,9 +140,10 @@ def capture_command(args) -> int:
     return 0
 
 
-def frame_from_zenoh(endpoint: str, camera: str, timeout_s: float):
+def frame_from_zenoh(endpoint: str, camera: str, timeout_s: float, cell: CellDescription | None = None,
+                     secrets_path: str | None = None):
     """The first frame of the camera published on the zenoh network reached through endpoint."""
-    session = zenoh_session(endpoint)
+    session = zenoh_session(endpoint, cell, secrets_path)
     try:
         source = ZenohCameraSource(session, zenoh_keys.camera_frame("*", camera))
         try:
@@ -169,7 +172,7 @@ def pose_command(args) -> int:
         if image is None:
             raise CalibrationError(f"{args.image}: not a readable image")
     else:
-        image = frame_from_zenoh(args.zenoh, args.camera, args.timeout)
+        image = frame_from_zenoh(args.zenoh, args.camera, args.timeout, cell, args.secrets)
     if image.shape != (intrinsics.height_px, intrinsics.width_px):
         raise CalibrationError(f"the image is {image.shape[1]}x{image.shape[0]} px, the intrinsics are for "
                                f"{intrinsics.width_px}x{intrinsics.height_px}")
@@ -261,6 +264,8 @@ def parser() -> argparse.ArgumentParser:
     capture.add_argument("--squares", type=squares, default=DEFAULT_SQUARES, help="ALONGxACROSS (default 8x6)")
     capture.add_argument("--min-motion-px", type=positive, default=40.0, help="how different views must be")
     capture.add_argument("--timeout", type=positive, default=120.0)
+    capture.add_argument("--cell", help="the cell file, for its [zenoh] security (a secured real cell)")
+    capture.add_argument("--secrets", help="the secrets file with this host's zenoh identity (a secured cell)")
     capture.set_defaults(run=capture_command)
     intrinsics = commands.add_parser("intrinsics", help="camera matrix and distortion from chessboard views")
     intrinsics.add_argument("image_dir")
@@ -280,6 +285,7 @@ def parser() -> argparse.ArgumentParser:
     pose.add_argument("--out", required=True)
     pose.add_argument("--target", choices=["markers", "chessboard"], default="markers")
     pose.add_argument("--timeout", type=positive, default=ZENOH_WAIT_S, help="s to wait for a zenoh frame")
+    pose.add_argument("--secrets", help="the secrets file with this host's zenoh identity (a secured cell)")
     pose.set_defaults(run=pose_command)
     overlap = commands.add_parser("overlap", help="shared floor region and consistency of calibrated cameras")
     overlap.add_argument("calibrations", nargs="+", metavar="CAL_FILE")

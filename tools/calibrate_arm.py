@@ -99,7 +99,7 @@ def _arm_session(args):
     cell = read_cell(args.cell)
     if cell.wrist_camera is None or cell.ur is None:
         raise CalibrationError(f"{args.cell}: no [wrist_camera] or [ur] section")
-    session = zenoh_session(args.zenoh)
+    session = zenoh_session(args.zenoh, cell, args.secrets)
     ur = UrDriver(args.ur)
     try:
         ur.connect()
@@ -237,6 +237,7 @@ def add_commands(commands) -> None:
         command.add_argument("cell")
         command.add_argument("--zenoh", required=True, metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
         command.add_argument("--ur", required=True, metavar="HOST", help="the UR controller's address")
+        command.add_argument("--secrets", help="the secrets file with this host's zenoh identity (a secured cell)")
         if command is not lens:
             command.add_argument("--intrinsics", help="the wrist camera's intrinsics file (default: the cell file's lens)")
     hand_eye.add_argument("--out", required=True, help="the calibration folder")

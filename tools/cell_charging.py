@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from floorloop.host.geometry import wrap_angle
 from floorloop.host.manipulation.cell_frames import working_pose
 from floorloop.host.manipulation.charging import Charging, ChargingOptions
 from floorloop.host.manipulation.detection import DepthCamera, detect_station
@@ -106,7 +107,7 @@ def trials(args, sim, m, camera, depth, rng, recorder, out: Path) -> bool:
         charged = after["stations"]["charger"]["delivered_charge_c"] > before["stations"]["charger"]["delivered_charge_c"]
         true_park = (after["mir"]["x_m"], after["mir"]["y_m"], after["mir"]["heading_rad"])
         park_error_m = math.dist(true_park[:2], park[:2])
-        park_error_rad = abs(math.remainder(true_park[2] - park[2], math.tau))
+        park_error_rad = abs(wrap_angle(true_park[2] - park[2]))
         detected = any(r.step == "detect the charger" and r.status == "ok" for r in run.steps_done)
         success = inserted and charged and run.state == "done"
         results.append({"trial": trial + 1, "success": success, "inserted": inserted, "charged": charged,

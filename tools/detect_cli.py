@@ -72,10 +72,11 @@ def organised(points: np.ndarray, cell) -> np.ndarray:
     return points
 
 
-def live_clouds(endpoint: str, cell, camera_pose: np.ndarray, frames: int, timeout_s: float = 20.0):
+def live_clouds(endpoint: str, cell, camera_pose: np.ndarray, frames: int, secrets_path: str | None = None,
+                timeout_s: float = 20.0):
     from floorloop.host.vision.depth_sources import ZenohDepthSource
     from floorloop.tools.cell_session import zenoh_client
-    session = zenoh_client(endpoint, cell)
+    session = zenoh_client(endpoint, cell, secrets_path)
     source = ZenohDepthSource(session, zenoh_keys.depth_frame(cell.name, "*"))
     clouds, last = [], None
     try:
@@ -102,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--endpoint", help="live: the cell's zenoh endpoint")
     parser.add_argument("--camera-pose", type=Path, help="live: JSON 4x4 camera -> base")
     parser.add_argument("--frames", type=int, default=1)
+    parser.add_argument("--secrets", help="live: the secrets file with this host's zenoh identity (a secured cell)")
     parser.add_argument("--png", type=Path, default=Path("detections.png"))
     args = parser.parse_args(argv)
     try:
@@ -115,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error("--endpoint needs --camera-pose (the camera's 4x4 in the base frame)")
             pose = np.array(json.loads(args.camera_pose.read_text()), float).reshape(4, 4)
             viewpoint = tuple(pose[:3, 3])
-            clouds = live_clouds(args.endpoint, cell, pose, args.frames)
+            clouds = live_clouds(args.endpoint, cell, pose, args.frames, args.secrets)
             if not clouds:
                 print(f"no ToF frame from {args.endpoint} in 20 s", file=sys.stderr)
                 return 1

@@ -8,7 +8,7 @@ minimised corpus, which already reaches nearly everything, so the engines' cover
 differ) at the same time, one core each, both with ASan and UBSan
 (AFL++ through afl-clang-fast++ and its libFuzzer driver, so the harness is the same file). After
 the budget each engine's corpus (AFL++'s queue) is replayed through the coverage build, and the
-table gives executions, executions/s, line coverage of the target's file and findings. AFL++ does
+table gives executions, executions/s, line and branch coverage of the target's file and findings. AFL++ does
 not call the harness's LLVMFuzzerCustomMutator; it mutates with its own stages.
 """
 from __future__ import annotations
@@ -18,9 +18,10 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
-from floorloop.protocol.fuzz.coverage import line_coverage
+from floorloop.protocol.fuzz.coverage import file_coverage, percent, profile
 from floorloop.protocol.fuzz.libfuzzer import BUILD, CPP_TARGETS, FINDINGS, run_libfuzzer, seed_corpus
 from floorloop.protocol.fuzz.run import COVERED_FILE
 
@@ -36,6 +37,16 @@ def afl_stats(out: Path) -> dict[str, str]:
             key, _, value = line.partition(":")
             stats[key.strip()] = value.strip()
     return stats
+
+
+def coverage_of(name: str, corpus: Path, file: str) -> tuple[float, float]:
+    """Line and branch coverage (%) of one file by one corpus, through the coverage build."""
+    with tempfile.TemporaryDirectory() as tmp:
+        merged = profile({name: [corpus]}, Path(tmp))
+        for path, cov in file_coverage({name: [corpus]}, merged).items():
+            if Path(path).name == file:
+                return percent(cov["lines"]), percent(cov["branches"])
+    return 0.0, 0.0
 
 
 def compare(name: str, seconds: int, repo_corpus: bool = False) -> list[tuple]:
@@ -61,8 +72,8 @@ def compare(name: str, seconds: int, repo_corpus: bool = False) -> list[tuple]:
         for crash in (afl_out / "default" / "crashes").glob("id:*"):
             shutil.copy(crash, FINDINGS / f"{name}-afl-{crash.name.replace(':', '_').replace(',', '_')}")
     file = COVERED_FILE[name]
-    lib_cov = line_coverage({name: [lib_corpus]}, file)
-    afl_cov = line_coverage({name: [afl_out / "default" / "queue"]}, file)
+    lib_cov = coverage_of(name, lib_corpus, file)
+    afl_cov = coverage_of(name, afl_out / "default" / "queue", file)
     return [("libFuzzer", name, lib_stats.runs, lib_stats.rate, lib_cov, file, lib_stats.finding or "none"),
             ("AFL++", name, int(stats.get("execs_done", 0)), int(float(stats.get("execs_per_sec", 0))), afl_cov,
              file, f"{crashes} crashes" if crashes else "none")]
@@ -78,9 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     start = "the generated seeds and the repo's corpus" if args.repo_corpus else "the generated seeds"
     print(f"\nlibFuzzer vs AFL++, {args.seconds} s each from {start}, both running at once (one core each), "
           "ASan + UBSan")
-    print(f"{'engine':10s} {'target':11s} {'executions':>11s} {'exec/s':>8s} {'line coverage':>22s}  findings")
-    for engine, name, runs, rate, cov, file, finding in rows:
-        print(f"{engine:10s} {name:11s} {runs:11d} {rate:8d} {cov:8.1f} % {file:12s}  {finding}")
+    print(f"{'engine':10s} {'target':11s} {'executions':>11s} {'exec/s':>8s} {'file':12s} {'lines':>7s} "
+          f"{'branches':>8s}  findings")
+    for engine, name, runs, rate, (lines, branches), file, finding in rows:
+        print(f"{engine:10s} {name:11s} {runs:11d} {rate:8d} {file:12s} {lines:6.1f}% {branches:7.1f}%  {finding}")
     return 1 if any(row[6] != "none" for row in rows) else 0
 
 

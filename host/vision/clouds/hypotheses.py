@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 
+from floorloop.host.geometry import wrap_angle
 from floorloop.host.vision.clouds.models import StationModel
 
 
@@ -115,5 +116,5 @@ def _centres(values: np.ndarray, extent: float) -> list[float]:
 
 def yaw_difference(a_rad: float, b_rad: float, symmetric: bool = False) -> float:
     """|a - b| wrapped to [0, pi] (to [0, pi/2] for a model that looks the same turned by pi)."""
-    d = abs(math.remainder(a_rad - b_rad, 2 * math.pi))
+    d = abs(wrap_angle(a_rad - b_rad))
     return min(d, math.pi - d) if symmetric else d
