@@ -193,8 +193,7 @@ void Robot::dispatch(const proto::FrameView& view, const PeerAddress& from) {
       estop_latched_ = true;
       motion_active_ = false;
       hal_.brake_motors();  // now, not at the next control step
-      left_.pid.reset(left_.speed.speed_rad_s());
-      right_.pid.reset(right_.speed.speed_rad_s());
+      start_ramps_at_measured_speed();
       reply_ack(view, from);
       return;
     case proto::ClearEstop::kId:
@@ -287,7 +286,7 @@ void Robot::run_control(uint64_t now_us, float dt_s) {
 
   const bool at_rest = abs(left_.speed.speed_rad_s()) < kAtRestRadS && abs(right_.speed.speed_rad_s()) < kAtRestRadS;
   if (estop_latched_) {
-    for (Wheel* w : wheels) w->pid.reset(w->speed.speed_rad_s());
+    start_ramps_at_measured_speed();
     // Short brake until the wheels stand, then off: braking costs no battery, coasting is longer.
     if (at_rest) {
       hal_.set_motor_duty(0.0f, 0.0f);
@@ -328,6 +327,15 @@ void Robot::run_control(uint64_t now_us, float dt_s) {
   } else {
     state_ = proto::RobotState::kIdle;
   }
+}
+
+// The speed loops start their ramps from the measured wheel speeds, but never beyond the wheel speed
+// limit: with a wrong encoder_counts_per_rev a wheel can measure thousands of rad/s, and a stop ramp
+// from there would outlast the failsafe bound (found by the stateful fuzzer).
+void Robot::start_ramps_at_measured_speed() {
+  const float limit = param(ParamId::kMaxWheelSpeedRadS);
+  Wheel* wheels[2] = {&left_, &right_};
+  for (Wheel* w : wheels) w->pid.reset(clamp(w->speed.speed_rad_s(), -limit, limit));
 }
 
 // Ends motion when its command expired, the host went quiet, the link or the battery failed.

@@ -60,6 +60,7 @@ class Robot {
   };
 
   void run_control(uint64_t now_us, float dt_s);
+  void start_ramps_at_measured_speed();
   float motion_target_update(uint64_t now_us);
   void update_battery(float dt_s);
   void dispatch(const proto::FrameView& view, const PeerAddress& from);

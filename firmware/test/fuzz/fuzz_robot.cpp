@@ -48,7 +48,9 @@ constexpr fw::PeerAddress kHost{0x7F000001, 40000};
 constexpr size_t kReplayRing = 16;
 constexpr size_t kActedSlots = 1024;  // > the most frames one input can carry
 
-bool g_in_robot = false;
+// Per thread: the hook also sees libFuzzer's own threads (its RSS monitor), whose allocations while
+// the robot runs are not the robot's.
+thread_local bool g_in_robot = false;
 size_t g_robot_allocations = 0;
 
 void on_malloc(const volatile void*, size_t) {

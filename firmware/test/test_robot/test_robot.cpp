@@ -480,3 +480,31 @@ TEST(ConsoleTest, ParsesAndFormatsIpv4) {
 }
 
 }  // namespace
+
+// Found by the stateful fuzzer: with an in-range but wrong encoder_counts_per_rev a wheel measures
+// thousands of rad/s, and a stop ramp started there (after ESTOP and CLEAR_ESTOP) drove the wheels
+// long past the failsafe bound. The ramp starts at most at the wheel speed limit.
+TEST_F(RobotTest, AWrongCountsPerRevStillStopsWithinTheFailsafeBound) {
+  proto::SetParam set;
+  set.param_id = static_cast<uint16_t>(proto::ParamId::kEncoderCountsPerRev);
+  set.value = 1.0f;
+  send(set);
+  ASSERT_EQ(replies_of(proto::ParamValue::kId).size(), 1u);
+  proto::SetWheelSpeeds wheels;
+  wheels.set_left_rad_s(8.0f);
+  wheels.set_right_rad_s(-8.0f);
+  wheels.set_lifetime_s(0.5f);
+  send(wheels);
+  run_for(0.2);
+  send(proto::Estop{});
+  run_for(0.005);
+  send(proto::ClearEstop{});
+  const fw::Config defaults = fw::default_config();
+  const double bound_s = defaults.param(proto::ParamId::kFailsafeTimeoutS) +
+                         defaults.param(proto::ParamId::kMaxWheelSpeedRadS) /
+                             defaults.param(proto::ParamId::kFailsafeDecelRadS2) + 0.1;
+  const double rest_s = time_to_rest(3.0);
+  printf("counts per rev 1: wheels at rest %.3f s after CLEAR_ESTOP (bound %.3f s)\n", rest_s, bound_s);
+  ASSERT_GT(rest_s, 0.0);
+  EXPECT_LT(rest_s, bound_s);
+}
