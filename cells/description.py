@@ -20,6 +20,7 @@ from pathlib import Path
 
 from floorloop.cells.checks import Invalid, check_cell
 from floorloop.cells.laser_specs import LASER_SECTIONS, LaserSections, check_laser, laser_sections
+from floorloop.cells.mir_bases import check_mir_bases
 from floorloop.cells.sensor_specs import Human, MirFixture, StationBody, TofCameraSpec, WristCameraSpec, check_sensors
 from floorloop.cells.workpiece_specs import WorkpieceSpec, check_workpieces
 
@@ -212,6 +213,25 @@ class MirSpec:
 
 
 @dataclass(frozen=True)
+class MirBaseSpec:
+    """[[mir_base]]: another MiR on the [mir] base's map, with the same user, its own name and addresses
+    (the [mir] base is named "mir"; cells/mir_bases.py lists and checks them all)."""
+    name: str
+    rest: str  # host:port of http://HOST:PORT/api/v2.0.0/
+    modbus: str
+    start: FloorPose
+    battery_percent: float = 80.0
+
+    @property
+    def rest_address(self) -> tuple[str, int]:
+        return _host_port(self.rest)
+
+    @property
+    def modbus_address(self) -> tuple[str, int]:
+        return _host_port(self.modbus)
+
+
+@dataclass(frozen=True)
 class ArmMount:
     """Where the arm's base sits on the MiR's top, in the MiR's frame."""
     x_m: float
@@ -256,6 +276,7 @@ class CellDescription:
     sim: SimSettings
     calibration_target: CalibrationTarget | None = None
     mir: MirSpec | None = None
+    mir_bases: tuple[MirBaseSpec, ...] = ()  # [[mir_base]]: more MiR bases on the same map (cells/mir_bases.py)
     ur: UrSpec | None = None
     gripper: GripperSpec | None = None
     stations: tuple[StationSpec, ...] = ()
@@ -311,7 +332,7 @@ class CellDescription:
 
 _SECTIONS = {"arena", "markers", "target", "obstacle", "calibration_target", "robot_defaults", "robot",
              "camera_defaults", "camera", "sim", "mir", "ur", "gripper", "station", "zenoh", "wrist_camera",
-             "tof_camera", "station_body", "mir_fixture", "human", "lighting", "workpieces"} | LASER_SECTIONS
+             "tof_camera", "station_body", "mir_fixture", "human", "lighting", "workpieces", "mir_base"} | LASER_SECTIONS
 
 
 def load_cell(path: str | Path = DEFAULT_CELL) -> CellDescription:
@@ -328,6 +349,7 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> CellDescription:
         check_cell(cell)
         check_sensors(cell)
         check_laser(cell)
+        check_mir_bases(cell)
         check_workpieces(cell.workpieces, {s.name for s in cell.stations})
     except Invalid as error:
         raise CellFileError(path, error.key, error.reason) from None
@@ -355,7 +377,7 @@ def _cell(name: str, raw: dict) -> CellDescription:
                       for k, c in enumerate(_list(raw, "camera"))),
         sim=_build(SimSettings, raw["sim"], "[sim]"),
         calibration_target=_optional(raw, "calibration_target", CalibrationTarget),
-        mir=_mir(raw["mir"]) if "mir" in raw else None,
+        mir=_mir(raw["mir"]) if "mir" in raw else None, mir_bases=_entries(raw, "mir_base", MirBaseSpec, "name"),
         ur=_optional(raw, "ur", UrSpec),
         gripper=_optional(raw, "gripper", GripperSpec),
         stations=_entries(raw, "station", StationSpec, "name"),

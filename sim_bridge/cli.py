@@ -151,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
         if devices:
             print(f"  MiR: REST {devices['mir_rest']} (user {devices['mir_user']}, password {devices['mir_password']}), "
                   f"Modbus TCP {devices['mir_modbus']}")
+            for name, base in devices.get("mir_bases", {}).items():  # [[mir_base]]: same user and password
+                print(f"  MiR {name}: REST {base['rest']}, Modbus TCP {base['modbus']}")
             print(f"  UR5e: {devices['ur_host']} (RTDE 30004, dashboard 29999, scripts 30001-30003)")
             print(f"  Robotiq 2F-85: Modbus RTU on {devices['gripper_serial']}, URCap socket {devices['gripper_urcap']}")
             for name, address in devices["stations"].items():

@@ -19,6 +19,8 @@ starts it) it follows the runner's clock on floorloop/<cell>/sim/clock, so the s
 step and speed reach the devices; without it, the clock runs in real time.
 
 The cell file's sections: [mir] (with [mir.map]), [ur], [gripper], [[station]]; see cells/default.toml.
+More MiR bases ([[mir_base]], cells/mir_bases.py) run beside the [mir] one (sim_bridge/cell_bases.py):
+their endpoints under "mir_bases", their states under the state's "mir_bases", the mir_* faults take "base".
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ from floorloop.cells.description import DEFAULT_CELL, CellDescription, GripperSp
 from floorloop.cells.secrets_file import load_zenoh_secrets
 from floorloop.cells.sensor_specs import floor_matrix
 from floorloop.cells.zenoh_config import zenoh_config
+from floorloop.sim_bridge.cell_bases import CellBases
 from floorloop.sim_bridge.clock import CLOCK_HEARTBEAT_S, SimClock
 from floorloop.sim_bridge.control import declare_control, parse_json
 from floorloop.sim_bridge.emulated_secrets import sim_mir_password
@@ -43,10 +46,7 @@ from floorloop.sim_bridge.end_effectors.gripper_device import GripperConfig, Gri
 from floorloop.sim_bridge.end_effectors.robotiq_2f85 import Fault as GripperFault
 from floorloop.sim_bridge.end_effectors.vacuum_tool import VacuumTool, VacuumToolConfig
 from floorloop.sim_bridge.fieldbus.modbus_tcp_device import ModbusTcpConfig
-from floorloop.sim_bridge.mir.base import map_from_spec
-from floorloop.sim_bridge.mir.emulator import MirConfig, MirEmulator, Pose
 from floorloop.sim_bridge.sensors.devices import ManipulatorSensors
-from floorloop.sim_bridge.sensors.laser_devices import LaserScanners
 from floorloop.sim_bridge.stations.charging_station import ChargingStation
 from floorloop.sim_bridge.stations.device import StationConfig, StationDevice
 from floorloop.sim_bridge.stations.job_stations import LaserCutter, PrintingMachine
@@ -69,17 +69,14 @@ class ManipulatorCell:
         self.clock = SimClock(follow=follow_sim_clock, name="manipulator-clock")
         self.mir_password = sim_mir_password(cell)
         anywhere = ports == "any"
-        mir, ur, gripper = cell.mir, cell.ur or UrSpec(), cell.gripper or GripperSpec()
+        ur, gripper = cell.ur or UrSpec(), cell.gripper or GripperSpec()
 
         def address(host_port: tuple[str, int]) -> tuple[str, int]:
             return (host_port[0], 0) if anywhere else host_port
 
         ur_host = free_loopback_host() if anywhere else ur.host
-        rest, modbus = address(mir.rest_address), address(mir.modbus_address)
-        self.mir = MirEmulator(MirConfig(host=rest[0], http_port=rest[1], modbus_port=modbus[1], user=mir.user,
-                                         password=self.mir_password, floor=map_from_spec(mir.map),
-                                         start_pose=Pose(mir.start.x_m, mir.start.y_m, mir.start.heading_rad),
-                                         battery_percent=mir.battery_percent), self.clock)
+        self.bases = CellBases(cell, self.clock, self.mir_password, anywhere)  # [mir] and every [[mir_base]]
+        self.mir = self.bases.primary
         mount = ur.mount
         self.ur = UrEmulator(UrConfig(host=ur_host, mount_x_m=mount.x_m, mount_y_m=mount.y_m,
                                       mount_z_m=mount.z_m, mount_yaw_rad=mount.yaw_rad), self.clock)
@@ -111,10 +108,11 @@ class ManipulatorCell:
         self._arm_mount = floor_matrix(mount.x_m, mount.y_m, mount.yaw_rad, mount.z_m)
         self.sensors = (ManipulatorSensors(cell, self.flange_in_world, cell.sim.seed)
                         if sensors and (cell.wrist_camera or cell.tof_camera) else None)
-        # The MiR's laser scanners see the same scene (its people) from the base's pose (sensors/laser_devices.py).
-        self.scanners = (LaserScanners(cell, self._base_in_world, cell.sim.seed,
-                                       self.sensors.scene if self.sensors is not None else None)
-                         if sensors and (cell.laser.scanners or cell.laser.tilt_scanner) else None)
+        # Every base's laser scanners see the same scene (its people) from its pose, and the other bases
+        # (sensors/laser_devices.py, cell_bases.py).
+        if sensors:
+            self.bases.add_scanners(cell.sim.seed, self.sensors.scene if self.sensors is not None else None)
+        self.scanners = self.bases.scanners.get("mir")
         self._publisher = None
         self._queryable = None
         self._clock_samples = None
@@ -124,15 +122,13 @@ class ManipulatorCell:
     # -------------------------------------------------------------------------------- life cycle
 
     def start(self, session=None, cell_name: str = "default") -> None:
-        self.mir.start()
+        self.bases.start(self.clock, session, cell_name)  # the MiR bases and their laser scanners
         self.ur.start()
         self.gripper.start()
         for station in self.stations.values():
             station.start()
         if self.sensors is not None:
             self.sensors.start(self.clock, session, cell_name)
-        if self.scanners is not None:
-            self.scanners.start(self.clock, session, cell_name)
         if session is not None:
             self._publisher = session.declare_publisher(zenoh_keys.manipulator_state(cell_name))
             self._queryable = declare_control(session, partial(zenoh_keys.manipulator_control, cell_name),
@@ -147,8 +143,6 @@ class ManipulatorCell:
         self.clock.stop()
         if self.sensors is not None:
             self.sensors.stop()
-        if self.scanners is not None:
-            self.scanners.stop()
         for declared in (self._clock_samples, self._queryable):
             if declared is not None:
                 declared.undeclare()
@@ -156,7 +150,7 @@ class ManipulatorCell:
             station.stop()
         self.gripper.stop()
         self.ur.stop()
-        self.mir.stop()
+        self.bases.stop()
 
     def endpoints(self) -> dict:
         ur = {name: "%s:%d" % address for name, address in self.ur.endpoints().items()}
@@ -164,7 +158,8 @@ class ManipulatorCell:
         return {"mir_rest": mir["rest"], "mir_modbus": "%s:%d" % tuple(mir["modbus"]), "mir_user": self.cell.mir.user,
                 "mir_password": self.mir_password, "ur_host": self.ur.config.host, "ur": ur,
                 **self.gripper.endpoints(),
-                "stations": {name: d.endpoints()[f"{name}_modbus"] for name, d in self.stations.items()}}
+                "stations": {name: d.endpoints()[f"{name}_modbus"] for name, d in self.stations.items()},
+                **({"mir_bases": self.bases.endpoints()} if self.cell.mir_bases else {})}
 
     # -------------------------------------------------------------------------------- the world
 
@@ -195,10 +190,6 @@ class ManipulatorCell:
             self._clock_reported_wall_s = wall_s
             self._clock_reports.put(json.dumps(self.clock.followed_time_reached()))
 
-    def _base_in_world(self) -> np.ndarray:
-        pose = self.mir.pose()
-        return floor_matrix(pose.x_m, pose.y_m, pose.heading_rad)
-
     def flange_in_world(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(base -> world, flange -> world, the flange's twist in the world: vx vy vz wx wy wz), as now."""
         base = self.mir.pose()
@@ -225,26 +216,29 @@ class ManipulatorCell:
                 "clock": self.clock.state_dict(),
                 **({"vision": self.sensors.truth()} if self.sensors is not None else {}),
                 **({"laser": self.scanners.truth()} if self.scanners is not None else {}),
-                **({"workpieces": self.workpieces.state_dict()} if self.workpieces is not None else {})}
+                **({"workpieces": self.workpieces.state_dict()} if self.workpieces is not None else {}),
+                **({"mir_bases": self.bases.state_dict()} if self.cell.mir_bases else {})}
 
     def inject_fault(self, fault: dict) -> None:
         """kinds: mir_estop (active), mir_block_path (x_min_m, y_min_m, x_max_m, y_max_m), mir_clear_path,
-        mir_localization_lost, mir_reboot (boot_time_s), ur_protective_stop (reason), ur_estop (active),
+        mir_localization_lost, mir_reboot (boot_time_s) (each on "base": a [[mir_base]]'s name, default the [mir]
+        base), ur_protective_stop (reason), ur_estop (active),
         gripper_fault (code, a Robotiq gFLT value), gripper_object (width_m, or none to take it away),
         vacuum_part (part: an id, or none), station_fault (station, name), laser_lid (station, closed),
         station_tray (station, present); vacuum_lost, lid_stuck (stuck) (sim_bridge/workpieces/); and the sensors' (sim_bridge/sensors/devices.py): sensor_lighting,
         sensor_rate, sensor_dropout, tof_ambient."""
         kind = fault.get("kind")
+        mir = self.bases.emulator(fault.get("base")) if str(kind).startswith("mir_") else self.mir
         if kind == "mir_estop":
-            self.mir.set_emergency_stop(bool(fault["active"]))
+            mir.set_emergency_stop(bool(fault["active"]))
         elif kind == "mir_block_path":
-            self.mir.block_path(*(float(fault[k]) for k in ("x_min_m", "y_min_m", "x_max_m", "y_max_m")))
+            mir.block_path(*(float(fault[k]) for k in ("x_min_m", "y_min_m", "x_max_m", "y_max_m")))
         elif kind == "mir_clear_path":
-            self.mir.clear_blockages()
+            mir.clear_blockages()
         elif kind == "mir_localization_lost":
-            self.mir.fail_localization()
+            mir.fail_localization()
         elif kind == "mir_reboot":
-            self.mir.reboot(float(fault.get("boot_time_s", 5.0)))
+            mir.reboot(float(fault.get("boot_time_s", 5.0)))
         elif kind == "ur_protective_stop":
             self.ur.protective_stop(str(fault.get("reason", "collision")))
         elif kind == "ur_estop":

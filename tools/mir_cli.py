@@ -6,6 +6,10 @@
     floorloop mir http://192.168.12.20 move Station_A
     floorloop mir http://192.168.12.20 dock [--charger Charger_1] [--until-percent 90]
     floorloop mir http://192.168.12.20 pause|continue|clear-error
+    floorloop mir --cell my_cell.toml mir_b status     # a base by its name in the cell file
+
+With --cell, the robot is named: "mir" is the [mir] base, any other name a [[mir_base]] entry's
+(cells/mir_bases.py); its REST address comes from the cell file.
 
 The user and password come from the secrets file ([mir] user/password) or FLOORLOOP_MIR_USER /
 FLOORLOOP_MIR_PASSWORD. Exit status 0 on success, 1 if the robot refused or a mission aborted,
@@ -18,6 +22,8 @@ import json
 import math
 import sys
 
+from floorloop.cells.description import CellFileError, load_cell
+from floorloop.cells.mir_bases import mir_base, rest_url
 from floorloop.host.drivers.mir import MirClient, MirError, MirStatus
 from floorloop.host.secrets import SecretsError, load_secrets
 
@@ -42,7 +48,9 @@ def _print_status(s: MirStatus) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="floorloop mir", description="Drive a MiR base over its REST API.")
-    parser.add_argument("url", help="the robot, e.g. http://192.168.12.20 (the /api/v2.0.0 prefix is added)")
+    parser.add_argument("url", help="the robot, e.g. http://192.168.12.20 (the /api/v2.0.0 prefix is added), "
+                                    "or with --cell a base's name in the cell file (mir, or a [[mir_base]] name)")
+    parser.add_argument("--cell", help="cell file: URL is then a MiR base's name, its address from the file")
     parser.add_argument("--secrets", help="secrets file with [mir] user and password")
     parser.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for a mission (default 300)")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -68,13 +76,20 @@ def main(argv: list[str] | None = None) -> int:
         if not sep or not name:
             parser.error(f"--param {item!r}: expected NAME=VALUE")
         parameters[name] = _value(text)
+    url = args.url
+    if args.cell:
+        try:
+            url = rest_url(mir_base(load_cell(args.cell), args.url))
+        except (CellFileError, KeyError) as error:
+            print(f"floorloop mir: {error.args[0] if isinstance(error, KeyError) else error}", file=sys.stderr)
+            return 2
     try:
         user, password = load_secrets(args.secrets).mir_credentials()
     except (SecretsError, OSError) as error:
         print(f"floorloop mir: {error}", file=sys.stderr)
         return 2
     try:
-        with MirClient(args.url, user, password) as mir:
+        with MirClient(url, user, password) as mir:
             if args.command == "status":
                 _print_status(mir.status())
             elif args.command == "missions":

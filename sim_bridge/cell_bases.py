@@ -1,0 +1,107 @@
+"""The cell's MiR bases in the emulator: the [mir] base and every [[mir_base]] (cells/mir_bases.py), each
+one MirEmulator (sim_bridge/mir/: its own base, mission queue, battery, and its REST and Modbus
+servers on its own addresses) on the cell's clock, and each with the cell's laser scanners
+([[laser_scanner]], [tilt_scanner]) publishing on floorloop/<cell>/base/<name>/scan/<scanner>. The
+coupling: every base is a body in every other base's laser scene, at its true pose (moved every
+COUPLING_PERIOD_S of sim time), so each base's scanners see the others.
+
+manipulator.py owns one CellBases; the arm, the cameras and the workpieces ride on the [mir] base.
+"""
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+
+from floorloop.cells.description import CellDescription, MirBaseSpec
+from floorloop.cells.mir_bases import PRIMARY_BASE, mir_bases
+from floorloop.cells.sensor_specs import floor_matrix
+from floorloop.sim_bridge.clock import SimClock
+from floorloop.sim_bridge.mir.base import map_from_spec
+from floorloop.sim_bridge.mir.emulator import MirConfig, MirEmulator, Pose
+from floorloop.sim_bridge.sensors.laser_devices import LaserScanners
+from floorloop.sim_bridge.sensors.scene import Scene
+
+COUPLING_PERIOD_S = 0.01
+SCANNER_SEED_STRIDE = 1000  # base k's scanners draw their noise from seed + k * this ([mir]: the seed itself)
+
+
+def mir_config(cell: CellDescription, base: MirBaseSpec, password: str, any_port: bool = False) -> MirConfig:
+    """The emulator's configuration of one base; any_port: port 0 on the cell file's hosts (tests)."""
+    rest, modbus = base.rest_address, base.modbus_address
+    named = {} if base.name == PRIMARY_BASE else {"robot_name": base.name}
+    return MirConfig(host=rest[0], http_port=0 if any_port else rest[1], modbus_port=0 if any_port else modbus[1],
+                     user=cell.mir.user, password=password, floor=map_from_spec(cell.mir.map),
+                     start_pose=Pose(base.start.x_m, base.start.y_m, base.start.heading_rad),
+                     battery_percent=base.battery_percent, **named)
+
+
+class CellBases:
+    def __init__(self, cell: CellDescription, clock: SimClock, password: str, any_port: bool = False):
+        """cell: a cell with a [mir] section; the bases step on clock; password: every base's (the one [mir] user)."""
+        self.cell = cell
+        self.emulators: dict[str, MirEmulator] = {
+            base.name: MirEmulator(mir_config(cell, base, password, any_port), clock) for base in mir_bases(cell)}
+        self.scanners: dict[str, LaserScanners] = {}
+        clock.add("bases", COUPLING_PERIOD_S, self.couple)
+
+    @property
+    def primary(self) -> MirEmulator:
+        return self.emulators[PRIMARY_BASE]
+
+    def emulator(self, name: str | None) -> MirEmulator:
+        """A base by name (None: the [mir] base)."""
+        if (name or PRIMARY_BASE) not in self.emulators:
+            raise ValueError(f"no MiR base {name!r} (bases: {', '.join(self.emulators)})")
+        return self.emulators[name or PRIMARY_BASE]
+
+    def add_scanners(self, seed: int, scene: Scene | None = None) -> None:
+        """The cell's laser scanners on every base (when it has any); scene: the [mir] base's (people the
+        cameras see too), shared by all bases so they see the same people."""
+        if not (self.cell.laser.scanners or self.cell.laser.tilt_scanner):
+            return
+        scene = scene if scene is not None else Scene(self.cell)
+        for k, name in enumerate(self.emulators):
+            self.scanners[name] = LaserScanners(self.cell, partial(self.base_in_world, name),
+                                                seed + k * SCANNER_SEED_STRIDE, scene, base_name=name)
+        self.couple(0.0)
+
+    def base_in_world(self, name: str) -> np.ndarray:
+        pose = self.emulators[name].pose()
+        return floor_matrix(pose.x_m, pose.y_m, pose.heading_rad)
+
+    def couple(self, _period_s: float) -> None:
+        """Every base where it really is, in every other base's laser scene."""
+        if not self.scanners:
+            return
+        poses = {name: emulator.pose() for name, emulator in self.emulators.items()}
+        for name, scanners in self.scanners.items():
+            for other, pose in poses.items():
+                if other != name:
+                    scanners.scene.place_base(other, pose.x_m, pose.y_m, pose.heading_rad)
+
+    def start(self, clock: SimClock, session=None, cell_name: str = "default") -> None:
+        for emulator in self.emulators.values():
+            emulator.start()
+        for scanners in self.scanners.values():
+            scanners.start(clock, session, cell_name)
+
+    def stop(self) -> None:
+        for scanners in self.scanners.values():
+            scanners.stop()
+        for emulator in self.emulators.values():
+            emulator.stop()
+
+    def others(self) -> dict[str, MirEmulator]:
+        """The [[mir_base]] bases (not the [mir] one)."""
+        return {name: e for name, e in self.emulators.items() if name != PRIMARY_BASE}
+
+    def endpoints(self) -> dict:
+        """The [[mir_base]] bases' addresses: {name: {"rest": url, "modbus": "host:port"}}."""
+        return {name: {"rest": e.endpoints()["rest"], "modbus": "%s:%d" % tuple(e.endpoints()["modbus"])}
+                for name, e in self.others().items()}
+
+    def state_dict(self) -> dict:
+        """The [[mir_base]] bases' states, as MirEmulator.state_dict, by name."""
+        return {name: {**e.state_dict(), **({"laser": self.scanners[name].truth()} if name in self.scanners else {})}
+                for name, e in self.others().items()}
