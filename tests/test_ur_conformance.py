@@ -318,7 +318,9 @@ def test_dashboard_programs_and_queries(control, dashboard, receive):
 def test_dashboard_power_off(control, dashboard, receive):
     dashboard.powerOff()
     wait_for(lambda: receive.getRobotMode() == 3, "POWER_OFF")
-    assert not control.isProgramRunning()
+    # The control interface reads the program's state from an RTDE stream of its own, which may be a
+    # cycle behind the receive interface's.
+    wait_for(lambda: not control.isProgramRunning(), "the control script ended by the power off")
     dashboard.brakeRelease()   # from POWER_OFF this powers on first, as on PolyScope
     wait_for(lambda: receive.getRobotMode() == 7, "RUNNING")
     assert reupload(control) and control.moveJ(READY_Q)
