@@ -41,14 +41,17 @@ def followed_to(sim, time_s: float) -> dict:
                     f"the manipulator's clock to reach {time_s:.3f} s")
 
 
-def rtde_time_near(receive, time_s: float) -> float:
-    """The RTDE timestamp once the stream shows a cycle within one period of time_s (the controller
-    steps in whole 2 ms cycles; a packet already on its way may show an earlier one)."""
-    def near() -> float | None:
+def standing_rtde_time(receive, time_s: float) -> float:
+    """The RTDE timestamp the stream stands at, within one period of time_s (the controller steps in
+    whole 2 ms cycles): read twice STANDING_WALL_S apart until both reads agree, since a packet already
+    on its way when the clock stopped may first show the cycle before."""
+    def standing() -> float | None:
+        first_s = receive.getTimestamp()
+        threading.Event().wait(STANDING_WALL_S)
         timestamp_s = receive.getTimestamp()
-        return timestamp_s if abs(timestamp_s - time_s) <= UR_PERIOD_S + 1e-9 else None
+        return timestamp_s if timestamp_s == first_s and abs(timestamp_s - time_s) <= UR_PERIOD_S + 1e-9 else None
 
-    return wait_for(near, f"the RTDE timestamp near {time_s:.3f} s")
+    return wait_for(standing, f"the RTDE timestamp to stand near {time_s:.3f} s")
 
 
 def test_pause_and_step_reach_the_ur_the_mir_and_the_gripper(sim):
@@ -67,7 +70,7 @@ def test_pause_and_step_reach_the_ur_the_mir_and_the_gripper(sim):
 
         paused_at_s = sim.control("pause")["t_s"]
         state = followed_to(sim, paused_at_s)
-        ur_s = rtde_time_near(receive, paused_at_s)
+        ur_s = standing_rtde_time(receive, paused_at_s)
         uptime_s, width_m, mir_s = mir.status().uptime_s, state["gripper"]["width_m"], state["mir"]["sim_time_s"]
         threading.Event().wait(STANDING_WALL_S)
         still = manipulator_state(sim)
@@ -84,7 +87,8 @@ def test_pause_and_step_reach_the_ur_the_mir_and_the_gripper(sim):
         stepped_to_s = sim.control(f"step?n={N_STEPS}")["t_s"]
         expected_s = stepped_to_s - paused_at_s  # N physics steps of the robots' world
         stepped = followed_to(sim, stepped_to_s)
-        ur_moved_s = rtde_time_near(receive, stepped_to_s) - ur_s
+        ur_standing_s = standing_rtde_time(receive, stepped_to_s)
+        ur_moved_s = ur_standing_s - ur_s
         mir_moved_s = stepped["mir"]["sim_time_s"] - mir_s
         uptime_moved_s = mir.status().uptime_s - uptime_s
         closed_m = width_m - stepped["gripper"]["width_m"]
@@ -97,14 +101,9 @@ def test_pause_and_step_reach_the_ur_the_mir_and_the_gripper(sim):
         assert abs(mir_moved_s - expected_s) <= MIR_PERIOD_S
         assert abs(uptime_moved_s - round(expected_s)) <= 1  # the REST uptime counts whole seconds
         assert abs(closed_m - speed_m_s * expected_s) <= speed_m_s * GRIPPER_PERIOD_S + 1e-9
-        # And stands again: a packet on its way when the step ended may still show the cycle before.
-        threading.Event().wait(STANDING_WALL_S)
-        standing_s = receive.getTimestamp()
-        threading.Event().wait(STANDING_WALL_S)
-        assert receive.getTimestamp() == standing_s and abs(standing_s - stepped_to_s) <= UR_PERIOD_S + 1e-9
 
         sim.control("resume")
-        wait_for(lambda: receive.getTimestamp() > standing_s + 0.5, "the RTDE timestamp to run on")
+        wait_for(lambda: receive.getTimestamp() > ur_standing_s + 0.5, "the RTDE timestamp to run on")
         closing.join(timeout=60)
         final = manipulator_state(sim)
         print(f"resumed: gripper closed to {final['gripper']['width_m'] * 1000:.3f} mm, "
