@@ -194,8 +194,22 @@ class MirMapSpec:
     positions: tuple[MapPosition, ...] = ()  # [[mir.map.position]]
 
 
+class _MirAddresses:
+    """A MiR's REST and Modbus addresses ("host:port" strings) as (host, port)."""
+    rest: str
+    modbus: str
+
+    @property
+    def rest_address(self) -> tuple[str, int]:
+        return _host_port(self.rest)
+
+    @property
+    def modbus_address(self) -> tuple[str, int]:
+        return _host_port(self.modbus)
+
+
 @dataclass(frozen=True)
-class MirSpec:
+class MirSpec(_MirAddresses):
     map: MirMapSpec
     rest: str = "127.0.0.1:8080"  # host:port of http://HOST:PORT/api/v2.0.0/
     modbus: str = "127.0.0.1:5020"
@@ -203,17 +217,9 @@ class MirSpec:
     start: FloorPose = FloorPose(8.0, 1.5, 0.0)
     battery_percent: float = 80.0
 
-    @property
-    def rest_address(self) -> tuple[str, int]:
-        return _host_port(self.rest)
-
-    @property
-    def modbus_address(self) -> tuple[str, int]:
-        return _host_port(self.modbus)
-
 
 @dataclass(frozen=True)
-class MirBaseSpec:
+class MirBaseSpec(_MirAddresses):
     """[[mir_base]]: another MiR on the [mir] base's map, with the same user, its own name and addresses
     (the [mir] base is named "mir"; cells/mir_bases.py lists and checks them all)."""
     name: str
@@ -221,14 +227,6 @@ class MirBaseSpec:
     modbus: str
     start: FloorPose
     battery_percent: float = 80.0
-
-    @property
-    def rest_address(self) -> tuple[str, int]:
-        return _host_port(self.rest)
-
-    @property
-    def modbus_address(self) -> tuple[str, int]:
-        return _host_port(self.modbus)
 
 
 @dataclass(frozen=True)
