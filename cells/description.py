@@ -207,6 +207,11 @@ class _MirAddresses:
     def modbus_address(self) -> tuple[str, int]:
         return _host_port(self.modbus)
 
+    @property
+    def rest_url(self) -> str:
+        """The REST API's root, as the host's MirClient takes it."""
+        return "http://%s:%d/api/v2.0.0/" % self.rest_address
+
 
 @dataclass(frozen=True)
 class MirSpec(_MirAddresses):

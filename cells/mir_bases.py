@@ -8,7 +8,7 @@ same map with the same user, each with its own name, start pose, battery and RES
     start = { x_m = 11.0, y_m = 1.5, heading_rad = 3.1416 }
     battery_percent = 60.0
 
-`mir_bases(cell)` lists them all ([mir] first), `mir_base(cell, name)` finds one, `rest_url(base)` is
+`mir_bases(cell)` lists them all ([mir] first), `mir_base(cell, name)` finds one, `base.rest_url` is
 its REST API's URL; `check_mir_bases` is the loader's check (a CellFileError names the entry and key).
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ import math
 import re
 from typing import TYPE_CHECKING
 
-from floorloop.cells.checks import Invalid
+from floorloop.cells.checks import Invalid, _check_address
 
 if TYPE_CHECKING:
     from floorloop.cells.description import CellDescription, MirBaseSpec
@@ -48,10 +48,6 @@ def mir_base(cell: CellDescription, name: str) -> MirBaseSpec:
     raise KeyError(f"cell {cell.name} has no MiR base {name!r} (bases: {[b.name for b in mir_bases(cell)]})")
 
 
-def rest_url(base: MirBaseSpec) -> str:
-    return "http://%s:%d/api/v2.0.0/" % base.rest_address
-
-
 def check_mir_bases(cell: CellDescription) -> None:
     """Names unique and usable in keys, addresses well formed and not shared with another base's or a
     station's, starts on the map's floor and apart, batteries 0-100 %."""
@@ -69,10 +65,8 @@ def check_mir_bases(cell: CellDescription) -> None:
             raise Invalid(f"{where} name", "appears more than once" if base.name in seen
                           else f"{PRIMARY_BASE!r} is the [mir] base's name")
         seen[base.name] = where
-        for key in ("rest", "modbus"):
-            host, _, port = getattr(base, key).rpartition(":")
-            if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-                raise Invalid(f"{where} {key}", f"an address is HOST:PORT, not {getattr(base, key)!r}")
+        _check_address(base.rest, f"{where} rest")
+        _check_address(base.modbus, f"{where} modbus")
         if not (0 <= base.start.x_m <= floor.width_m and 0 <= base.start.y_m <= floor.height_m):
             raise Invalid(f"{where} start", f"({base.start.x_m}, {base.start.y_m}) is off the map's floor")
         if not 0 <= base.battery_percent <= 100:

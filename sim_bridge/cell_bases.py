@@ -43,7 +43,7 @@ class CellBases:
         self.emulators: dict[str, MirEmulator] = {
             base.name: MirEmulator(mir_config(cell, base, password, any_port), clock) for base in mir_bases(cell)}
         self.scanners: dict[str, LaserScanners] = {}
-        clock.add("bases", COUPLING_PERIOD_S, self.couple)
+        self._clock = clock
 
     @property
     def primary(self) -> MirEmulator:
@@ -65,6 +65,8 @@ class CellBases:
             self.scanners[name] = LaserScanners(self.cell, partial(self.base_in_world, name),
                                                 seed + k * SCANNER_SEED_STRIDE, scene, base_name=name)
         self.couple(0.0)
+        if len(self.emulators) > 1:  # with one base there is nobody to place in its scene
+            self._clock.add("bases", COUPLING_PERIOD_S, self.couple)
 
     def base_in_world(self, name: str) -> np.ndarray:
         pose = self.emulators[name].pose()
@@ -72,8 +74,6 @@ class CellBases:
 
     def couple(self, _period_s: float) -> None:
         """Every base where it really is, in every other base's laser scene."""
-        if not self.scanners:
-            return
         poses = {name: emulator.pose() for name, emulator in self.emulators.items()}
         for name, scanners in self.scanners.items():
             for other, pose in poses.items():

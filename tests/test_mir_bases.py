@@ -14,7 +14,7 @@ from pymodbus.client import ModbusTcpClient
 from scipy.optimize import least_squares
 
 from floorloop.cells.description import DEFAULT_CELL, CellFileError, load_cell
-from floorloop.cells.mir_bases import mir_base, mir_bases, rest_url
+from floorloop.cells.mir_bases import mir_base, mir_bases
 from floorloop.host.drivers.mir import MirClient, auth_header
 from floorloop.host.drivers.mir_modbus import MirModbus
 from floorloop.host.vision.scan_identification import scan_points_world
@@ -67,7 +67,7 @@ def test_the_cell_file_lists_its_bases(two_bases):
     b = mir_base(cell, "mir_b")
     assert [x.name for x in mir_bases(cell)] == ["mir", "mir_b"]
     assert (b.start.x_m, b.start.y_m, b.battery_percent) == (10.5, 1.5, 55.0)
-    assert rest_url(b) == "http://%s:%d/api/v2.0.0/" % b.rest_address
+    assert b.rest_url == "http://%s:%d/api/v2.0.0/" % b.rest_address
     with pytest.raises(KeyError, match="no MiR base 'mir_c'"):
         mir_base(cell, "mir_c")
 
@@ -137,12 +137,12 @@ def test_two_bases_at_their_own_addresses_move_and_see_each_other(two_bases, cap
         a, b = bases.emulators["mir"], bases.emulators["mir_b"]
         for name, emulator in bases.emulators.items():  # the addresses the cell file gives them
             spec = mir_base(cell, name)
-            assert emulator.endpoints() == {"rest": rest_url(spec), "modbus": spec.modbus_address}
+            assert emulator.endpoints() == {"rest": spec.rest_url, "modbus": spec.modbus_address}
         a_start = a.pose()
         statuses = {}
         for name in ("mir", "mir_b"):  # plain HTTP and plain Modbus at each base's own address
             spec = mir_base(cell, name)
-            reply = httpx.get(rest_url(spec) + "status", timeout=10,
+            reply = httpx.get(spec.rest_url + "status", timeout=10,
                               headers={"Authorization": auth_header(cell.mir.user, password)})  # Basic, sha256
             assert reply.status_code == 200, reply.text
             statuses[name] = reply.json()
@@ -157,7 +157,7 @@ def test_two_bases_at_their_own_addresses_move_and_see_each_other(two_bases, cap
         assert statuses["mir_b"]["robot_name"] == "mir_b" and statuses["mir"]["robot_name"] != "mir_b"
 
         # A mission on B, through the host's drivers by B's address: B drives, A stays where it was.
-        with MirClient(rest_url(mir_base(cell, "mir_b")), cell.mir.user, password) as client:
+        with MirClient(mir_base(cell, "mir_b").rest_url, cell.mir.user, password) as client:
             entry = client.move_to_coordinate(*B_GOAL, timeout_s=60.0)
             assert entry.finished_ok, entry
         b_end, a_end = b.pose(), a.pose()

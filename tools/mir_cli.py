@@ -23,7 +23,7 @@ import math
 import sys
 
 from floorloop.cells.description import CellFileError, load_cell
-from floorloop.cells.mir_bases import mir_base, rest_url
+from floorloop.cells.mir_bases import mir_base
 from floorloop.host.drivers.mir import MirClient, MirError, MirStatus
 from floorloop.host.secrets import SecretsError, load_secrets
 
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     url = args.url
     if args.cell:
         try:
-            url = rest_url(mir_base(load_cell(args.cell), args.url))
+            url = mir_base(load_cell(args.cell), args.url).rest_url
         except (CellFileError, KeyError) as error:
             print(f"floorloop mir: {error.args[0] if isinstance(error, KeyError) else error}", file=sys.stderr)
             return 2

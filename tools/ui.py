@@ -81,7 +81,7 @@ def connect_devices(cell: CellDescription, endpoints: dict | None, secrets_path:
                 client = MirClient(emulated["mir_rest"], emulated["mir_user"], emulated["mir_password"])
             else:
                 user, password = load_secrets(secrets_path).mir_credentials()
-                client = MirClient(f"http://{cell.mir.rest}/api/v2.0.0/", user, password)
+                client = MirClient(cell.mir.rest_url, user, password)
             client.connect()
             return client
         devices.mir = attempt("MiR", mir)

@@ -137,7 +137,7 @@ def connect_manipulator(cell: CellDescription, endpoints: dict | None = None, mi
                                          endpoints["mir_password"])
         serial, stations = endpoints["gripper_serial"], dict(endpoints["stations"])
     else:
-        ur_host, rest = cell.ur.host, "http://%s:%d/api/v2.0.0/" % cell.mir.rest_address
+        ur_host, rest = cell.ur.host, cell.mir.rest_url
         user, password = cell.mir.user, mir_password
         serial = cell.gripper.serial_link
         stations = {s.name: s.modbus for s in cell.stations}
