@@ -94,7 +94,10 @@ def wait_for_version(target: OtaTarget, version: Version, timeout_s: float) -> N
     """Until the robot answers DISCOVER with version; OtaError after timeout_s."""
     deadline = time.monotonic() + timeout_s
     seen = "no answer"
-    with RobotDriver.over_udp(target.robot_id, target.key, target.udp_address) as driver:
+    # Not `with driver`: entering it connects at once, and a robot still rebooting would raise there
+    # instead of being asked again until the deadline.
+    driver = RobotDriver.over_udp(target.robot_id, target.key, target.udp_address)
+    try:
         while time.monotonic() < deadline:
             try:
                 identity = driver.connect(timeout_s=min(2.0, max(0.1, deadline - time.monotonic())))
@@ -106,6 +109,8 @@ def wait_for_version(target: OtaTarget, version: Version, timeout_s: float) -> N
                 return
             seen = f"it runs {format_version(running)}"
             time.sleep(0.2)
+    finally:
+        driver.close()
     raise OtaError(f"robot {target.robot_id} did not come back with {format_version(version)} within "
                    f"{timeout_s:.0f} s ({seen})")
 
