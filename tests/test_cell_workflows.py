@@ -12,17 +12,18 @@ import argparse
 import dataclasses
 import math
 import os
+import re
 
 import numpy as np
 import pytest
 
-from floorloop.cells.description import DEFAULT_CELL
+from floorloop.cells.description import DEFAULT_CELL, load_cell
 from floorloop.host.manipulation.charging import Charging, ChargingOptions
 from floorloop.host.manipulation.detection import DepthCamera
 from floorloop.host.manipulation.localise import WristCamera, locate_by_board
 from floorloop.host.manipulation.workflow import WorkflowFailed, WorkflowRun
 from floorloop.host.recording import Recorder, read_recording
-from floorloop.tools import cell_charging, cell_name_tags
+from floorloop.tools import cell_charging, cell_name_tags, cell_workflows
 from floorloop.tools.cell_workflows import connect_manipulator, emulated_manipulator, prepared
 
 TRIALS = int(os.environ.get("FLOORLOOP_CHARGE_TRIALS", "1"))
@@ -97,3 +98,50 @@ def test_name_tag_sheets_printed_and_cut_within_the_bars(tmp_path, capsys):
     assert ok, printed
     assert (tmp_path / "name_tags_gantt.png").exists() and (tmp_path / "name_tags_errors.png").exists()
     np.testing.assert_array_less(0, (tmp_path / "name_tags_errors.png").stat().st_size)
+
+
+def as_installed(text: str, endpoints: dict) -> str:
+    """The cell file of a real cell whose devices answer at endpoints (what an installer writes)."""
+    rest = endpoints["mir_rest"].removeprefix("http://").split("/")[0]
+    text = text.replace('rest = "127.0.0.1:8080"', f'rest = "{rest}"')
+    text = text.replace('modbus = "127.0.0.1:5020"', f'modbus = "{endpoints["mir_modbus"]}"')
+    text = text.replace('[ur]\nhost = "127.0.0.1"', f'[ur]\nhost = "{endpoints["ur_host"]}"')
+    text = text.replace("[gripper]", f'[gripper]\nserial_link = "{endpoints["gripper_serial"]}"', 1)
+    for name, address in endpoints["stations"].items():
+        text = re.sub(rf'(name = "{name}"\n(?:[^\[\n][^\n]*\n)*?modbus = )"[^"]*"', rf'\g<1>"{address}"', text)
+    return text
+
+
+def test_charging_on_a_real_cell_at_its_cell_files_addresses(tmp_path, capsys):
+    """`floorloop cell charge` without --sim: the drivers at the cell file's addresses, the MiR's password
+    from the secrets file, the cameras from the zenoh network; the emulator's truth confirms the plug
+    went in and the station delivered charge."""
+    with emulated_manipulator(DEFAULT_CELL, near_the_charger) as sim:
+        cell_file, secrets = tmp_path / DEFAULT_CELL.name, tmp_path / "secrets.toml"  # the stem names the cell
+        cell_file.write_text(as_installed(near_the_charger(DEFAULT_CELL.read_text()), sim.endpoints))
+        secrets.write_text(f'[mir]\nuser = "{sim.endpoints["mir_user"]}"\npassword = "{sim.endpoints["mir_password"]}"\n')
+        secrets.chmod(0o600)
+        assert load_cell(cell_file).mir.rest_url == sim.endpoints["mir_rest"]
+        before = sim.truth()
+        code = cell_workflows.main(["charge", str(cell_file), "--secrets", str(secrets), "--zenoh", sim.endpoint,
+                                    "--trials", "1", "--out", str(tmp_path / "out")])
+        after = sim.truth()
+    captured = capsys.readouterr()
+    printed = captured.out
+    print(printed)
+    assert code == 0, printed + captured.err
+    assert "plug-in charging as the devices report it (the station's contacts, the MiR's battery): 1 of 1" in printed
+    assert after["workpieces"]["plug"]["insertions"] > before["workpieces"]["plug"]["insertions"]
+    assert after["stations"]["charger"]["delivered_charge_c"] > before["stations"]["charger"]["delivered_charge_c"]
+
+
+def test_a_real_cell_without_the_mirs_password_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("FLOORLOOP_MIR_PASSWORD", raising=False)
+    monkeypatch.delenv("FLOORLOOP_MIR_USER", raising=False)
+    empty = tmp_path / "secrets.toml"
+    empty.write_text("")
+    empty.chmod(0o600)
+    assert cell_workflows.main(["charge", str(DEFAULT_CELL), "--secrets", str(empty), "--out", str(tmp_path)]) == 2
+    assert "no MiR user and password" in capsys.readouterr().err
+    assert cell_workflows.main(["name-tags", str(DEFAULT_CELL), "--faults", "--out", str(tmp_path)]) == 2
+    assert "needs --sim" in capsys.readouterr().err

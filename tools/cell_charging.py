@@ -2,7 +2,8 @@
 sent to its working pose plus a random offset, which the host does not use: it localises the station
 by its chessboard), measured on the emulator's truth (the plug seated in the socket, the station's
 delivered charge, the base's true pose), with the reference's figure beside ours; and the refusals
-before anything moves (station missing, gripper not activated, working position unreachable)."""
+before anything moves (station missing, gripper not activated, working position unreachable).
+Without --sim: trials on a real cell's devices, each trial's success as they report it."""
 from __future__ import annotations
 
 import dataclasses
@@ -18,7 +19,14 @@ from floorloop.host.manipulation.charging import Charging, ChargingOptions
 from floorloop.host.manipulation.detection import DepthCamera, detect_station
 from floorloop.host.manipulation.localise import WristCamera, locate_by_board
 from floorloop.host.manipulation.workflow import WorkflowRefused, WorkflowRun
-from floorloop.tools.cell_workflows import connect_manipulator, emulated_manipulator, prepared, run_workflow, step_table
+from floorloop.tools.cell_workflows import (
+    cell_manipulator,
+    connect_manipulator,
+    emulated_manipulator,
+    prepared,
+    run_workflow,
+    step_table,
+)
 
 REFERENCE_PLUG_IN = "92 % of 50"
 BAR_SUCCESS = 0.99
@@ -37,6 +45,8 @@ def parking_noise(rng: np.random.Generator, noise_m: float, noise_rad: float) ->
 
 
 def run(args, out: Path, recorder) -> bool:
+    if not args.sim:
+        return run_on_devices(args, recorder)
     rng = np.random.default_rng(args.seed)
     with emulated_manipulator(Path(args.cell)) as sim:
         cell = sim.cell
@@ -50,6 +60,40 @@ def run(args, out: Path, recorder) -> bool:
             camera.close()
             depth.close()
             m.close()
+
+
+def run_on_devices(args, recorder) -> bool:
+    """Trials on a real cell: the base parks as it parks (its own error is the noise); a trial succeeds
+    when every step's check on the devices passed (the station's contacts closed, the battery rose)."""
+    with cell_manipulator(Path(args.cell), args.secrets, args.zenoh) as (m, session):
+        write_meta(recorder, m.cell, "charge", {"trials": args.trials, "devices": "real"})
+        camera, depth = WristCamera(session, m.cell.name), DepthCamera(session, m.cell.name)
+        runs = []
+        try:
+            prepared(m)
+            for trial in range(args.trials):
+                print(f"trial {trial + 1}:", flush=True)
+                runs.append(run_workflow("charging", fresh_trial(m, camera, depth), m, recorder, "  "))
+                recorder.record("event", text=f"charge trial {trial + 1}: {runs[-1].state}",
+                                detail={"trial": trial + 1, "state": runs[-1].state})
+        finally:
+            camera.close()
+            depth.close()
+    done = sum(r.state == "done" for r in runs)
+    print("\nsteps (the arm's clock):")
+    print(step_table(runs))
+    print(f"\nplug-in charging as the devices report it (the station's contacts, the MiR's battery): "
+          f"{done} of {len(runs)}")
+    return done == len(runs)
+
+
+def fresh_trial(m, camera, depth, noise=(0.0, 0.0, 0.0)) -> Charging:
+    """A trial's workflow, after sending the base off the working position so that each trial parks afresh."""
+    park = working_pose(m.cell, "charger")
+    m.mir.move_to_coordinate(park[0], park[1] - 0.6, park[2])
+    return Charging(m, ChargingOptions(park_offset=noise, charge_s=3.0),
+                    localise=lambda station: locate_by_board(m, station, camera),
+                    detect=lambda station: detect_station(m, station, depth))
 
 
 def _refusal_cases(args, sim, m) -> list[tuple[str, str | None, bool]]:
@@ -91,11 +135,7 @@ def trials(args, sim, m, camera, depth, rng, recorder, out: Path) -> bool:
     results, runs = [], []
     for trial in range(args.trials):
         noise = parking_noise(rng, args.noise_m, args.noise_rad)
-        # leave the working position first, so each trial parks afresh
-        m.mir.move_to_coordinate(park[0], park[1] - 0.6, park[2])
-        workflow = Charging(m, ChargingOptions(park_offset=noise, charge_s=3.0),
-                            localise=lambda station: locate_by_board(m, station, camera),
-                            detect=lambda station: detect_station(m, station, depth))
+        workflow = fresh_trial(m, camera, depth, noise)
         before = sim.truth()
         print(f"trial {trial + 1}: parking noise ({noise[0] * 1000:+.1f}, {noise[1] * 1000:+.1f}) mm, "
               f"{math.degrees(noise[2]):+.2f} deg", flush=True)

@@ -4,7 +4,8 @@ from the sheet's top-left and top-right corners: what a ruler would measure), cy
 cell's clock; the reference's Table 1 beside ours. --faults then runs one sheet per fault on a fresh
 emulator (vacuum lost mid-transfer, the lid stuck, a printer fault, a protective stop mid-move, a
 blocked path): each must recover or abort safely, with every sheet and the vacuum module accounted for
-in the emulator's truth."""
+in the emulator's truth. Without --sim: the sheets on a real cell's devices, with the cycle times and
+the host's account of every sheet (the placement errors are then a ruler's job)."""
 from __future__ import annotations
 
 import math
@@ -17,7 +18,14 @@ from floorloop.host.manipulation.detection import DepthCamera, detect_station
 from floorloop.host.manipulation.localise import WristCamera, locate_by_board
 from floorloop.host.manipulation.name_tags import NameTagOptions, NameTags
 from floorloop.tools.cell_charging import write_meta
-from floorloop.tools.cell_workflows import connect_manipulator, emulated_manipulator, prepared, run_workflow, step_table
+from floorloop.tools.cell_workflows import (
+    cell_manipulator,
+    connect_manipulator,
+    emulated_manipulator,
+    prepared,
+    run_workflow,
+    step_table,
+)
 
 PRINTER_STEPS = ("take the vacuum module", "pick a blank from the rack", "lay it on the screen, push it in",
                  "put the vacuum module back", "take the vacuum module ", "pick the sheet off the screen",
@@ -43,6 +51,12 @@ def edit_tags(tags: int | None):
     return lambda text: re.sub(r"tags = \d+", f"tags = {tags}", text, count=1)
 
 
+def name_tags(m, camera, depth, sheets: int, injections: dict | None = None) -> NameTags:
+    return NameTags(m, NameTagOptions(sheets=sheets, faults=injections or {}),
+                    localise=lambda station: locate_by_board(m, station, camera),
+                    detect=lambda station: detect_station(m, station, depth))
+
+
 def one_run(args, recorder, sheets: int, fault: str | None = None) -> dict:
     with emulated_manipulator(Path(args.cell), edit_tags(args.tags)) as sim:
         cell = sim.cell
@@ -50,10 +64,7 @@ def one_run(args, recorder, sheets: int, fault: str | None = None) -> dict:
         camera, depth = WristCamera(sim.session, cell.name), DepthCamera(sim.session, cell.name)
         try:
             prepared(m)
-            injections = fault_injections(sim, cell, fault) if fault else {}
-            workflow = NameTags(m, NameTagOptions(sheets=sheets, faults=injections),
-                                localise=lambda station: locate_by_board(m, station, camera),
-                                detect=lambda station: detect_station(m, station, depth))
+            workflow = name_tags(m, camera, depth, sheets, fault_injections(sim, cell, fault) if fault else None)
             run = run_workflow("name_tags", workflow, m, recorder, "  ")
             truth = sim.truth()
             if run.state != "done":  # what the cell saw, for the reader of a failed run
@@ -110,7 +121,32 @@ def cycle_times(run) -> tuple[list[float], list[float]]:
     return list(printer.values()), list(cutter.values())
 
 
+def run_on_devices(args, recorder) -> bool:
+    """The sheets on a real cell's devices: each step's check on them, the cycle times on the arm's clock,
+    and where the host knows each sheet and the vacuum module to be at the end."""
+    with cell_manipulator(Path(args.cell), args.secrets, args.zenoh) as (m, session):
+        write_meta(recorder, m.cell, "name-tags", {"sheets": args.sheets, "devices": "real"})
+        camera, depth = WristCamera(session, m.cell.name), DepthCamera(session, m.cell.name)
+        try:
+            prepared(m)
+            workflow = name_tags(m, camera, depth, args.sheets)
+            run = run_workflow("name_tags", workflow, m, recorder, "  ")
+        finally:
+            camera.close()
+            depth.close()
+    printer_s, cutter_s = cycle_times(run)
+    print("\nsteps (the arm's clock):")
+    print(step_table([run]))
+    print(f"\nworkflow {run.state}; printer insert + remove max {max(printer_s, default=float('nan')):.0f} s, "
+          f"cutter surplus + insert max {max(cutter_s, default=float('nan')):.0f} s; the host's account: "
+          f"{workflow.accounting()}")
+    recorder.record("event", text=f"name tags: {run.state}", detail=workflow.accounting())
+    return run.state == "done"
+
+
 def run(args, out: Path, recorder) -> bool:
+    if not args.sim:
+        return run_on_devices(args, recorder)
     from floorloop.cells.description import load_cell
     cell = load_cell(args.cell)
     write_meta(recorder, cell, "name-tags", {"sheets": args.sheets, "tags": args.tags or cell.workpieces.sheet.tags})

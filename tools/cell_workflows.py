@@ -2,6 +2,11 @@
 workflows (host/manipulation/) on a cell, emulated (--sim) or real, printing each step with its duration
 (on the cell's clock: the UR controller's) and a result table.
 
+Without --sim the workflows drive the cell's own devices at the cell file's addresses (the MiR's password
+from the secrets file, the wrist and ToF cameras' frames from the zenoh network at --zenoh) and report
+what the devices say (each step's check, its duration on the arm's clock); the placement errors need a
+ruler there, so they are the emulated runs' figures only, as are the injected faults.
+
 With --sim the manipulator's emulator (`python -m floorloop.sim_bridge.manipulator`: the MiR, the UR5e,
 the gripper, the stations and the workpieces, on a real-time clock of its own, without the robots'
 arena and its overhead cameras) runs in its own process on free loopback ports; the host reaches it
@@ -27,13 +32,15 @@ import numpy as np
 import zenoh
 
 from floorloop.cells import zenoh_keys
-from floorloop.cells.description import DEFAULT_CELL, CellDescription, load_cell
+from floorloop.cells.description import DEFAULT_CELL, CellDescription, CellFileError, load_cell
 from floorloop.cells.zenoh_config import zenoh_config
+from floorloop.host.drivers.errors import DeviceError
 from floorloop.host.logs import current_level
 from floorloop.host.manipulation.devices import Manipulator, connect_manipulator
 from floorloop.host.manipulation.workflow import Progress, WorkflowError, WorkflowRun
 from floorloop.host.recording import Recorder
-from floorloop.tools.cell_session import free_port
+from floorloop.host.secrets import SecretsError, load_secrets
+from floorloop.tools.cell_session import free_port, zenoh_client
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +51,7 @@ class EmulatedManipulator:
     endpoints: dict
     cell: CellDescription
     process: subprocess.Popen = field(repr=False)
+    endpoint: str = ""  # the zenoh network's, which session listens on
 
     def _query(self, verb: str, payload: dict | None = None) -> dict:
         options = {"payload": json.dumps(payload)} if payload is not None else {}
@@ -81,7 +89,7 @@ def emulated_manipulator(cell_file: Path = DEFAULT_CELL, edit=None, sensors: boo
             line = process.stdout.readline()
             if not line:
                 raise RuntimeError(f"the manipulator emulator exited with {process.wait()}")
-            yield EmulatedManipulator(session, json.loads(line), cell, process)
+            yield EmulatedManipulator(session, json.loads(line), cell, process, endpoint)
         finally:
             process.stdin.close()
             try:
@@ -90,6 +98,23 @@ def emulated_manipulator(cell_file: Path = DEFAULT_CELL, edit=None, sensors: boo
                 process.terminate()
                 process.wait(timeout=10)
             session.close()
+
+
+@contextlib.contextmanager
+def cell_manipulator(cell_file: Path, secrets: str | None, endpoint: str
+                     ) -> Iterator[tuple[Manipulator, zenoh.Session]]:
+    """A real cell's drivers at its cell file's addresses and a zenoh client of its network (the cameras)."""
+    cell = load_cell(cell_file)
+    _, password = load_secrets(secrets).mir_credentials()
+    session = zenoh_client(endpoint, cell, secrets)
+    try:
+        m = connect_manipulator(cell, mir_password=password)
+        try:
+            yield m, session
+        finally:
+            m.close()
+    finally:
+        session.close()
 
 
 def printer(prefix: str = ""):
@@ -136,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("cell", nargs="?", default=str(DEFAULT_CELL))
         p.add_argument("--sim", action="store_true", help="on the emulated manipulator (else the cell's devices)")
         p.add_argument("--secrets", help="the secrets file (the MiR's password) of a real cell")
+        p.add_argument("--zenoh", default="tcp/127.0.0.1:7447", help="where a real cell's camera frames are")
         p.add_argument("--out", type=Path, help="folder for the recording and the plots")
         p.add_argument("--seed", type=int, default=1, help="the parking noise's")
         if name == "name-tags":
@@ -147,19 +173,22 @@ def main(argv: list[str] | None = None) -> int:
             p.add_argument("--noise-m", type=float, default=0.03, help="base parking noise, at most (m)")
             p.add_argument("--noise-rad", type=float, default=math.radians(2), help="at most (rad)")
     args = parser.parse_args(argv)
-    if not args.sim:
-        print("floorloop cell: only --sim is built so far (a real cell's devices: connect_manipulator with the "
-              "cell file's addresses)", file=sys.stderr)
+    if not args.sim and getattr(args, "faults", False):
+        print("floorloop cell: --faults injects faults into the emulator: it needs --sim", file=sys.stderr)
         return 2
     import importlib  # the two runners, one module each (they import this one)
     runner = importlib.import_module("floorloop.tools." + ("cell_name_tags" if args.workflow == "name-tags"
                                                            else "cell_charging")).run
     out = args.out or Path(tempfile.mkdtemp(prefix="floorloop-cell-"))
     out.mkdir(parents=True, exist_ok=True)
-    with Recorder(out / f"{args.workflow}.jsonl", overwrite=True) as recorder:
-        ok = runner(args, out, recorder)
+    try:
+        with Recorder(out / f"{args.workflow}.jsonl", overwrite=True) as recorder:
+            ok = runner(args, out, recorder)
+    except (CellFileError, SecretsError, DeviceError, OSError) as error:
+        print(f"floorloop cell: {error}", file=sys.stderr)
+        return 2
     print(f"recording and plots in {out}")
     return 0 if ok else 1
 
 
-__all__ = ["emulated_manipulator", "connect_manipulator", "current_level", "run_workflow", "step_table", "main"]
+__all__ = ["emulated_manipulator", "cell_manipulator", "connect_manipulator", "current_level", "run_workflow", "step_table", "main"]
