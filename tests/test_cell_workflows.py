@@ -112,24 +112,35 @@ def as_installed(text: str, endpoints: dict) -> str:
     return text
 
 
-def test_charging_on_a_real_cell_at_its_cell_files_addresses(tmp_path, capsys):
-    """`floorloop cell charge` without --sim: the drivers at the cell file's addresses, the MiR's password
-    from the secrets file, the cameras from the zenoh network; the emulator's truth confirms the plug
+def low_battery(text: str) -> str:
+    """6 %: enough to reach the charger (5 % is kept for that), not for three sheets of name tags."""
+    return near_the_charger(text).replace("battery_percent = 80.0", "battery_percent = 6.0", 1)
+
+
+def test_a_real_cell_at_its_cell_files_addresses_refuses_on_a_low_battery_and_charges(tmp_path, capsys):
+    """`floorloop cell` without --sim: the drivers at the cell file's addresses, the MiR's password from the
+    secrets file, the cameras from the zenoh network. Three sheets on a battery that cannot finish them are
+    refused before anything moves; a charging trial plugs in, and the emulator's truth confirms the plug
     went in and the station delivered charge."""
-    with emulated_manipulator(DEFAULT_CELL, near_the_charger) as sim:
+    with emulated_manipulator(DEFAULT_CELL, low_battery) as sim:
         cell_file, secrets = tmp_path / DEFAULT_CELL.name, tmp_path / "secrets.toml"  # the stem names the cell
-        cell_file.write_text(as_installed(near_the_charger(DEFAULT_CELL.read_text()), sim.endpoints))
+        cell_file.write_text(as_installed(low_battery(DEFAULT_CELL.read_text()), sim.endpoints))
         secrets.write_text(f'[mir]\nuser = "{sim.endpoints["mir_user"]}"\npassword = "{sim.endpoints["mir_password"]}"\n')
         secrets.chmod(0o600)
         assert load_cell(cell_file).mir.rest_url == sim.endpoints["mir_rest"]
+        on_the_cell = ["--secrets", str(secrets), "--zenoh", sim.endpoint, "--out", str(tmp_path / "out")]
         before = sim.truth()
-        code = cell_workflows.main(["charge", str(cell_file), "--secrets", str(secrets), "--zenoh", sim.endpoint,
-                                    "--trials", "1", "--out", str(tmp_path / "out")])
+        refused = cell_workflows.main(["name-tags", str(cell_file), "--sheets", "3", *on_the_cell])
+        after_refusal = sim.truth()
+        charged = cell_workflows.main(["charge", str(cell_file), "--trials", "1", *on_the_cell])
         after = sim.truth()
     captured = capsys.readouterr()
     printed = captured.out
     print(printed)
-    assert code == 0, printed + captured.err
+    assert refused == 1 and "cannot finish a job of about" in printed, printed + captured.err
+    assert math.dist(before["ur"]["tcp_pose_world"][:3], after_refusal["ur"]["tcp_pose_world"][:3]) < 1e-4
+    assert math.dist((before["mir"]["x_m"], before["mir"]["y_m"]), (after_refusal["mir"]["x_m"], after_refusal["mir"]["y_m"])) < 1e-3
+    assert charged == 0, printed + captured.err
     assert "plug-in charging as the devices report it (the station's contacts, the MiR's battery): 1 of 1" in printed
     assert after["workpieces"]["plug"]["insertions"] > before["workpieces"]["plug"]["insertions"]
     assert after["stations"]["charger"]["delivered_charge_c"] > before["stations"]["charger"]["delivered_charge_c"]

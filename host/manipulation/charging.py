@@ -46,9 +46,6 @@ def detect_step(workflow, station: str, name: str) -> Step:
     return Step(name, action, check=check, retries=2, recover=recover)
 
 
-MIN_BATTERY_PERCENT = 5.0  # to drive there and back on the charger's side of the floor
-
-
 @dataclass
 class ChargingOptions:
     station: str = "charger"
@@ -102,9 +99,9 @@ class Charging:
             return f"station {name!r} does not answer as a charging station"
         if not m.gripper.status().activated:
             return "the gripper is not activated"
-        battery = m.mir.status().battery_percent
-        if battery < MIN_BATTERY_PERCENT:
-            return f"the battery is at {battery:.1f} %: too low to reach the charger (needs {MIN_BATTERY_PERCENT} %)"
+        problem = m.battery_problem()
+        if problem:
+            return problem
         x, y, heading = self.park
         planned = station_from_map(m.cell, name, (x, y, heading))
         for what, tool in (("the plug holder", self.holder(planned)), ("the socket", self.mouth(planned))):

@@ -26,6 +26,7 @@ from floorloop.host.manipulation.cell_frames import flange_pose, reach_problem, 
 
 VACUUM_OUTPUT, VACUUM_SWITCH_INPUT = 0, 0  # the vacuum module's ejector valve and switch on the tool IO
 SETTLE_S = 0.15
+BATTERY_RESERVE_PERCENT = 5.0  # kept to drive to the charger from anywhere on the floor
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +59,21 @@ class Manipulator:
     def mir_pose(self) -> tuple[float, float, float]:
         s = self.mir.status()
         return s.x_m, s.y_m, s.heading_rad
+
+    def battery_problem(self, job_s: float = 0.0) -> str | None:
+        """Why the battery cannot carry a job of about job_s and keep the reserve to reach the charger, or
+        None. The MiR reports its time remaining at the present draw; the share above the reserve must
+        cover the job."""
+        s = self.mir.status()
+        if s.battery_percent < BATTERY_RESERVE_PERCENT:
+            return (f"the battery is at {s.battery_percent:.1f} %: under the {BATTERY_RESERVE_PERCENT:.0f} % "
+                    f"kept to reach the charger")
+        above_reserve_s = s.battery_time_remaining_s * (1.0 - BATTERY_RESERVE_PERCENT / s.battery_percent)
+        if job_s > above_reserve_s:
+            return (f"the battery ({s.battery_percent:.1f} %, {s.battery_time_remaining_s / 60:.0f} min at the present "
+                    f"draw) cannot finish a job of about {job_s / 60:.0f} min and keep "
+                    f"{BATTERY_RESERVE_PERCENT:.0f} % to reach the charger")
+        return None
 
     def vacuum_holds(self) -> bool:
         return self.ur.status().tool_inputs[VACUUM_SWITCH_INPUT]

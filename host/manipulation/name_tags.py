@@ -40,6 +40,9 @@ TOUCH_M = 0.0005  # the sheet's lower face this far above the surface when it is
 INSET_M = 0.0015  # laid this far from the stops, then pushed in
 PUSH_M = 0.003  # past the stops: the sheet slides in the cups and rests against them
 LID_WAYPOINTS = 6
+# a sheet's steps other than the two jobs (drives, localising, transfers, the lid): a 4-tag sheet took 179 s in
+# the emulated runs, 12 s of it the jobs; the battery check budgets more
+HANDLING_S_PER_SHEET = 240.0
 
 
 @dataclass
@@ -95,6 +98,12 @@ class NameTags:
         return tool_down(self.corner(self.spec.cutter_corner) @ translate(sheet.length_m / 2, 0.006, sheet.thickness_m))
 
     # ----------------------------------------------------------------------------- checks
+    def job_s(self) -> float:
+        """About how long the sheets asked take: the stations' jobs from the cell file and the handling."""
+        spec = self.spec
+        return self.options.sheets * (spec.sheet.tags * (spec.printer_s_per_tag + spec.cutter_s_per_tag)
+                                      + HANDLING_S_PER_SHEET)
+
     def refuse(self) -> str | None:
         m, o = self.m, self.options
         if self.spec is None:
@@ -108,6 +117,9 @@ class NameTags:
             return "the gripper is not activated"
         if o.sheets > self.blanks_in_rack:
             return f"{o.sheets} sheets asked, {self.blanks_in_rack} blanks in the rack"
+        problem = m.battery_problem(self.job_s())
+        if problem:
+            return problem
         for name, fixture in ((o.printer, self.spec.printer_corner), (o.cutter, self.spec.cutter_corner)):
             station = station_from_map(m.cell, name, working_pose(m.cell, name))
             saved = m.station_frames.get(name)
