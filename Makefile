@@ -153,9 +153,11 @@ scenarios: build
 	$(PY) -m floorloop.tools.cli cell charge --sim --trials 100 --out scenarios-output/manipulator || status=1; \
 	FLOORLOOP_CLOUD_STATIONS=300 FLOORLOOP_CLOUD_HUMANS=300 $(PY) -m pytest -q -p no:cacheprovider tests/test_cloud_detection.py || status=1; \
 	$(PY) -m floorloop.tools.cloud_eval --stations 1000 --humans 300 || status=1; \
-	mkdir -p scenarios-output/laser; FLOORLOOP_FIGURES_DIR=scenarios-output/laser FLOORLOOP_SCAN_TRIALS=1000 \
+	FLOORLOOP_CONNECTOR_SETS=300 $(PY) -m pytest -q -s -p no:cacheprovider tests/test_socket_fusion.py || status=1; \
+	mkdir -p scenarios-output/laser; FLOORLOOP_FIGURES_DIR=scenarios-output/laser FLOORLOOP_SCAN_TRIALS=1000 FLOORLOOP_SCAN_GLOBAL_TRIALS=1000 \
 	  FLOORLOOP_TILT_FULL=1 FLOORLOOP_PASSING_TRIALS=100 $(PY) -m pytest -q -s -p no:cacheprovider \
 	  tests/test_scan_identification.py tests/test_tilted_scanner.py tests/test_passing.py || status=1; \
+	FLOORLOOP_HUMAN_FIELD_TRIALS=10 $(PY) -m pytest -q -p no:cacheprovider tests/test_human_safety_fields.py || status=1; \
 	exit $$status
 
 bench: build
@@ -163,6 +165,7 @@ bench: build
 	$(PY) -m floorloop.tools.bench_perception
 	$(PY) -m floorloop.tools.bench_fleet
 	$(PY) -m floorloop.sim_bridge.bench
+	$(PY) -m floorloop.sim_bridge.cameras.render_bench
 	$(PY) -m floorloop.sim_bridge.mir.bench
 	$(PY) -m floorloop.sim_bridge.server_bench
 	$(PY) -m floorloop.tools.bench_flash

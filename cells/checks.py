@@ -48,6 +48,8 @@ def check_cell(cell: CellDescription) -> None:
                                                  f"not {getattr(c, name)}")
         if not 0.0 <= c.readout_s < 1.0 / c.rate_hz:
             raise Invalid(f"{where} readout_s", f"is from 0 to below one frame period (1 / rate_hz), not {c.readout_s}")
+        if c.frame_encoding not in ("jpeg", "raw"):
+            raise Invalid(f"{where} frame_encoding", f"is \"jpeg\" or \"raw\", not {c.frame_encoding!r}")
     light = cell.lighting
     if not light.level >= 0.0 or not 0.0 <= light.flicker_depth <= 1.0:
         raise Invalid("[lighting]", f"level is at least 0 and flicker_depth from 0 to 1, not {light.level} and "

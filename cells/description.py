@@ -19,6 +19,7 @@ from dataclasses import MISSING, dataclass, fields, is_dataclass
 from pathlib import Path
 
 from floorloop.cells.checks import Invalid, check_cell
+from floorloop.cells.human_specs import HUMAN_SECTIONS, HumanSections, check_humans, human_sections
 from floorloop.cells.laser_specs import LASER_SECTIONS, LaserSections, check_laser, laser_sections
 from floorloop.cells.mir_bases import check_mir_bases
 from floorloop.cells.sensor_specs import Human, MirFixture, StationBody, TofCameraSpec, WristCameraSpec, check_sensors
@@ -130,6 +131,7 @@ class CameraSpec:
     pitch_rad: float = 0.0  # about the image's x axis: positive turns the optical axis towards the image's top edge
     roll_rad: float = 0.0  # about the image's y axis: positive turns the optical axis towards the image's right edge
     readout_s: float = 0.0  # rolling shutter: first row to last (0: a global shutter)
+    frame_encoding: str = "jpeg"  # how its frames travel (protocol/camera_frames.py): "jpeg" or "raw" 8-bit grey
 
 
 @dataclass(frozen=True)
@@ -292,6 +294,7 @@ class CellDescription:
     lighting: Lighting = Lighting()
     laser: LaserSections = LaserSections()  # laser scanners, machines, the local planner (cells/laser_specs.py)
     workpieces: WorkpieceSpec | None = None  # sheets, vacuum module, plug, arm limits (cells/workpiece_specs.py)
+    people: HumanSections = HumanSections()  # [[human_walk]], [mir_safety] (cells/human_specs.py)
 
     @property
     def target_positions_m(self) -> dict[int, tuple[float, float]]:
@@ -335,7 +338,7 @@ class CellDescription:
 
 _SECTIONS = {"arena", "markers", "target", "obstacle", "calibration_target", "robot_defaults", "robot",
              "camera_defaults", "camera", "sim", "mir", "ur", "gripper", "station", "zenoh", "wrist_camera",
-             "tof_camera", "station_body", "mir_fixture", "human", "lighting", "workpieces", "mir_base"} | LASER_SECTIONS
+             "tof_camera", "station_body", "mir_fixture", "human", "lighting", "workpieces", "mir_base"} | LASER_SECTIONS | HUMAN_SECTIONS
 
 
 def load_cell(path: str | Path = DEFAULT_CELL) -> CellDescription:
@@ -353,6 +356,7 @@ def load_cell(path: str | Path = DEFAULT_CELL) -> CellDescription:
         check_sensors(cell)
         check_laser(cell)
         check_mir_bases(cell)
+        check_humans(cell)
         check_workpieces(cell.workpieces, {s.name for s in cell.stations})
     except Invalid as error:
         raise CellFileError(path, error.key, error.reason) from None
@@ -389,7 +393,7 @@ def _cell(name: str, raw: dict) -> CellDescription:
         station_bodies=_entries(raw, "station_body", StationBody, "station"),
         mir_fixtures=_entries(raw, "mir_fixture", MirFixture, "name"), humans=_entries(raw, "human", Human, "name"),
         lighting=_optional(raw, "lighting", Lighting) or Lighting(), laser=laser_sections(raw, _entries, _optional),
-        workpieces=_optional(raw, "workpieces", WorkpieceSpec))
+        workpieces=_optional(raw, "workpieces", WorkpieceSpec), people=human_sections(raw, _entries, _optional))
 
 
 

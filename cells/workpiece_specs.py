@@ -84,6 +84,25 @@ class LidSpec:
 
 
 @dataclass(frozen=True)
+class ConnectorSpec:
+    """The plug's pins and the socket's slot holes: a simple 3-pin industrial connector (square pins in a
+    row along the socket's x, the middle one the earth), the socket's slots centred on its mouth, the
+    plug's pins on its face. The plug's face (body length x depth x height) is what the ToF camera sees
+    in its holder: it rests there face up, pins pointing at the camera."""
+    pins: int = 3
+    pitch_m: float = 0.016  # between neighbouring pins (and slots), centre to centre
+    pin_width_m: float = 0.006  # square pins
+    pin_length_m: float = 0.018  # protruding from the plug's face
+    slot_width_m: float = 0.008  # square slots: the pin's width plus clearance
+    slot_depth_m: float = 0.02  # below the socket's mouth
+    body_m: tuple[float, ...] = (0.05, 0.035, 0.04)  # the plug's body: length, depth, height (its face on top)
+
+    def offsets_m(self) -> list[float]:
+        """The pins' (and slots') centres along the connector's x, symmetric about its centre."""
+        return [(k - (self.pins - 1) / 2) * self.pitch_m for k in range(self.pins)]
+
+
+@dataclass(frozen=True)
 class PlugSpec:
     holder: Place = Place(-0.22, -0.1, 0.0, 0.06)  # on the charger's top: the plug's grasp point when parked
     socket: Place = Place(0.22, -0.12, 0.0, 0.01)  # the socket's mouth
@@ -94,6 +113,7 @@ class PlugSpec:
     capture_angle_rad: float = 0.05  # tilt of the plug's axis from the socket's
     capture_twist_rad: float = 0.06  # about the axis: the pins against the slots
     charge_power_w: float = 600.0
+    connector: ConnectorSpec = ConnectorSpec()
 
 
 @dataclass(frozen=True)
@@ -158,6 +178,7 @@ def check_workpieces(spec: WorkpieceSpec | None, station_names: set[str]) -> Non
     plug = spec.plug
     if not (plug.capture_lateral_m > 0 and plug.capture_angle_rad > 0 and plug.capture_twist_rad > 0):
         raise Invalid("[workpieces.plug]", "the capture range must be positive")
+    _check_connector(plug.connector)
     if not 0 < arm.joint_speed_rad_s <= UR5E_MAX_JOINT_SPEED_RAD_S:
         raise Invalid("[workpieces.arm] joint_speed_rad_s", f"within the UR5e's {UR5E_MAX_JOINT_SPEED_RAD_S:.2f} rad/s")
     if not 0 < arm.fine_speed_m_s <= arm.tcp_speed_m_s <= UR5E_MAX_TCP_SPEED_M_S:
@@ -165,3 +186,22 @@ def check_workpieces(spec: WorkpieceSpec | None, station_names: set[str]) -> Non
     for key in ("printer_s_per_tag", "cutter_s_per_tag", "screen_vacuum_pa"):
         if not getattr(spec, key) > 0:
             raise Invalid(f"[workpieces] {key}", "must be positive")
+
+
+def _check_connector(c: ConnectorSpec) -> None:
+    where = "[workpieces.plug.connector]"
+    if c.pins < 1:
+        raise Invalid(f"{where} pins", "at least one pin")
+    for name in ("pitch_m", "pin_width_m", "pin_length_m", "slot_width_m", "slot_depth_m"):
+        if not getattr(c, name) > 0:
+            raise Invalid(f"{where} {name}", "must be positive")
+    if not c.pin_width_m < c.slot_width_m:
+        raise Invalid(f"{where} pin_width_m", "a pin must be narrower than its slot")
+    if c.pins > 1 and not c.slot_width_m < c.pitch_m:
+        raise Invalid(f"{where} slot_width_m", "neighbouring slots overlap (slot_width_m >= pitch_m)")
+    if len(c.body_m) != 3 or min(c.body_m) <= 0:
+        raise Invalid(f"{where} body_m", "is [length, depth, height], positive")
+    if (c.pins - 1) * c.pitch_m + c.pin_width_m > c.body_m[0]:
+        raise Invalid(f"{where} pitch_m", "the pins do not fit on the plug's face")
+    if not c.pin_length_m <= c.slot_depth_m:
+        raise Invalid(f"{where} pin_length_m", "the pins are longer than the slots are deep")

@@ -21,6 +21,9 @@ step and speed reach the devices; without it, the clock runs in real time.
 The cell file's sections: [mir] (with [mir.map]), [ur], [gripper], [[station]]; see cells/default.toml.
 More MiR bases ([[mir_base]], cells/mir_bases.py) run beside the [mir] one (sim_bridge/cell_bases.py):
 their endpoints under "mir_bases", their states under the state's "mir_bases", the mir_* faults take "base".
+People walk on the MiR's side ([[human]], [[human_walk]]; sim_bridge/humans.py) and are placed or removed at run
+time by the `human` and `human_remove` verbs; every base's safety fields slow and stop it for them and for the
+other bases ([mir_safety]); the state's "floor" has them and the closest gaps measured.
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ import json
 import sys
 import threading
 import time
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -106,8 +110,10 @@ class ManipulatorCell:
         self.clock.add("coupling", COUPLING_PERIOD_S, self._couple)
         self.clock.add("state", STATE_PERIOD_S, self._publish_state)
         self._arm_mount = floor_matrix(mount.x_m, mount.y_m, mount.yaw_rad, mount.z_m)
-        self.sensors = (ManipulatorSensors(cell, self.flange_in_world, cell.sim.seed)
+        self.sensors = (ManipulatorSensors(replace(cell, humans=()), self.flange_in_world, cell.sim.seed)
                         if sensors and (cell.wrist_camera or cell.tof_camera) else None)
+        if self.sensors is not None:  # the people walk on the clock (humans.py), in the cameras' scene too
+            self.bases.humans.show_in(self.sensors.scene)
         # Every base's laser scanners see the same scene (its people) from its pose, and the other bases
         # (sensors/laser_devices.py, cell_bases.py).
         if sensors:
@@ -217,7 +223,8 @@ class ManipulatorCell:
                 **({"vision": self.sensors.truth()} if self.sensors is not None else {}),
                 **({"laser": self.scanners.truth()} if self.scanners is not None else {}),
                 **({"workpieces": self.workpieces.state_dict()} if self.workpieces is not None else {}),
-                **({"mir_bases": self.bases.state_dict()} if self.cell.mir_bases else {})}
+                **({"mir_bases": self.bases.state_dict()} if self.cell.mir_bases else {}),
+                "floor": self.bases.floor_state()}
 
     def inject_fault(self, fault: dict) -> None:
         """kinds: mir_estop (active), mir_block_path (x_min_m, y_min_m, x_max_m, y_max_m), mir_clear_path,
@@ -267,9 +274,26 @@ class ManipulatorCell:
             raise ValueError(f"unknown manipulator fault kind {kind!r}")
 
     def control(self, verb: str, params: dict, payload: bytes = b"") -> dict:
-        """The manipulator's control verbs: fault (payload: see inject_fault) and state."""
+        """The manipulator's control verbs: fault (payload: see inject_fault), state, human (payload: a
+        [[human_walk]] table as JSON: add a person, or replace the one of that name) and human_remove
+        (payload {"name": ...})."""
         if verb == "fault":
             self.inject_fault(parse_json(payload or b"{}"))
+            return {"ok": True}
+        if verb in ("human", "human_remove"):
+            if not payload:
+                raise ValueError(f"{verb} needs a JSON payload: " + ('a [[human_walk]] table, e.g. {"name": "visitor", '
+                                 '"waypoints": [[9.0, 3.0], [9.0, 6.0]], "speed_m_s": 1.0}' if verb == "human"
+                                                                      else '{"name": "visitor"}'))
+            try:
+                request = parse_json(payload)
+            except json.JSONDecodeError as error:
+                raise ValueError(f"{verb}: the payload is not JSON ({error})") from None
+            if verb == "human":
+                return {"ok": True, "human": self.bases.place_human(request)}
+            if not isinstance(request, dict) or not isinstance(request.get("name"), str):
+                raise ValueError('human_remove takes {"name": "<a person on the floor>"}')
+            self.bases.humans.remove(request["name"])
             return {"ok": True}
         if verb == "state":
             return {"ok": True, **self.state_dict()}

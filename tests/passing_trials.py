@@ -21,6 +21,10 @@ from floorloop.sim_bridge.opponents import POLICIES, BodyLimits, DiffDriveBody, 
 PLANNERS = ("barrier", "dwa", "dwa_passing")
 PLANNER_PERIOD_S = 0.1
 STEP_S = 0.02
+# Trial n of a family runs on seed 1000 n + the family's number. The planners' settings were chosen on
+# "tuning" only; "held-out" was looked at once they were fixed; "fresh" found a flaw (a side switch in
+# front of the opponent, 1 collision in 300), so "final" (run once, after the fix) is the last word.
+SEED_FAMILIES = {"tuning": 7, "held-out": 999, "fresh": 271, "final": 613}
 
 
 @dataclass(frozen=True)
@@ -110,32 +114,32 @@ def run_trial(planner_name: str, policy: str, kind: Kind, seed: int) -> Trial:
                  np.array(other_path))
 
 
-def run_table(trials: int, kind_names=None) -> dict:
+def run_table(trials: int, kind_names=None, family: str = "held-out") -> dict:
     results = {}
     for kind_name, kind in kinds().items():
         if kind_names and kind_name not in kind_names:
             continue
         for policy in POLICIES:
             for planner in PLANNERS:
-                runs = [run_trial(planner, policy, kind, 1000 * n + 7) for n in range(trials)]
+                runs = [run_trial(planner, policy, kind, 1000 * n + SEED_FAMILIES[family]) for n in range(trials)]
                 results[(kind_name, policy, planner)] = runs
     return results
 
 
-def print_table(results: dict, trials: int) -> None:
-    print(f"\npassing, {trials} trials per planner and opponent policy (start (0,0), goal (5,0), jittered; "
-          f"opponent 0.2-0.6 m/s)")
-    header = "".join(f"{p:>34}" for p in PLANNERS)
+def print_table(results: dict, trials: int, family: str = "held-out") -> None:
+    print(f"\npassing, {trials} trials per planner and opponent policy, {family} seeds (1000 n + "
+          f"{SEED_FAMILIES[family]}) (start (0,0), goal (5,0), jittered; opponent 0.2-0.6 m/s)")
+    header = "".join(f"{p:>38}" for p in PLANNERS)
     print(f"{'robots':<13}{'opponent':<12}{header}")
-    print(f"{'':<25}" + "".join(f"{'success  min sep m  collisions  t s':>34}" for _ in PLANNERS))
+    print(f"{'':<25}" + "".join(f"{'success  min sep m  collisions    t s':>38}" for _ in PLANNERS))
     for (kind_name, policy) in dict.fromkeys((k, p) for k, p, _ in results):
         cells = []
         for planner in PLANNERS:
             runs = results[(kind_name, policy, planner)]
             times = [r.time_to_goal_s for r in runs if r.success]
-            cells.append(f"{np.mean([r.success for r in runs]):>8.0%} {min(r.min_separation_m for r in runs):>9.2f} "
-                         f"{sum(r.collided for r in runs):>11d} {np.mean(times) if times else float('nan'):>5.1f}")
-        print(f"{kind_name:<13}{policy:<12}" + "".join(f"{c:>34}" for c in cells))
+            cells.append(f"{np.mean([r.success for r in runs]):>8.0%} {min(r.min_separation_m for r in runs):>10.3f} "
+                         f"{sum(r.collided for r in runs):>11d} {np.mean(times) if times else float('nan'):>6.1f}")
+        print(f"{kind_name:<13}{policy:<12}" + "".join(f"{c:>38}" for c in cells))
     for kind_name, kind in kinds().items():
         print(f"  {kind_name}: collision below {kind.kinematics.collision_distance_m:.2f} m between centres, "
               f"passing point r = {kind.passing_offset_m} m")

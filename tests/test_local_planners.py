@@ -41,3 +41,33 @@ def test_dwa_gives_way_to_a_robot_that_keeps_coming():
     robots = {0: RobotMotion(1.0, 1.5, 0.0, 0.25, 0.0), 1: RobotMotion(2.5, 1.5, 3.14159, driven=False)}
     twist = planner.filter(robots, 0.0, goals={0: (5.0, 1.5)}, velocities={1: (-0.5, 0.0)})[0]
     assert abs(twist[1]) > 0.0
+
+
+def test_the_reach_of_a_robot_covers_every_manoeuvre_within_its_limits():
+    """reach_radius_m bounds how far a robot can get from its constant-velocity prediction: random
+    bang-bang twists (the extremes of its limits, switched at random) never take it further."""
+    import math
+
+    import numpy as np
+
+    from floorloop.host.fleet.local_planners import Kinematics, reach_radius_m
+    from floorloop.sim_bridge.geometry import Pose
+    from floorloop.sim_bridge.opponents import BodyLimits, DiffDriveBody
+
+    limits = Kinematics(1.0, 1.0, 0.6, 1.5, 1.06)  # a MiR's
+    rng = np.random.default_rng(3)
+    times = np.arange(1, 151) * 0.02
+    worst = 0.0
+    for _ in range(200):
+        speed = float(rng.uniform(0.0, 1.0))
+        body = DiffDriveBody(Pose(0.0, 0.0, 0.0), BodyLimits(1.0, 1.0, 0.6, 1.5), linear_m_s=speed)
+        radius = reach_radius_m(times, speed, 0.0, limits)
+        twist = (0.0, 0.0)
+        for k, t in enumerate(times):
+            if k % int(rng.integers(5, 40)) == 0:
+                twist = (float(rng.choice([0.0, 1.0])), float(rng.choice([-1.0, 0.0, 1.0])))
+            body.step(0.02, *twist)
+            off = math.hypot(body.pose.x_m - speed * t, body.pose.y_m)
+            assert off <= radius[k] + 1e-9, (t, off, radius[k])
+            worst = max(worst, off / radius[k])
+    print(f"closest to the bound: {worst:.2f} of the reach")

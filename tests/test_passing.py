@@ -1,29 +1,52 @@
 """Passing a robot coming head-on (tests/passing_trials.py): the three local planners side by side against
 the cooperative, the straight (never yields) and the random opponent, for the small robots and for two
-bases. FLOORLOOP_PASSING_TRIALS sets the trials per planner and policy (make scenarios: 100; here 3)."""
+bases. The bar, for both DWA planners: never a collision. The barrier filter's figures are printed as they
+are (it counts robots it does not drive as standing, so a robot that keeps coming runs into it).
+
+FLOORLOOP_PASSING_TRIALS sets the trials per planner and policy (make scenarios: 100; here 3);
+FLOORLOOP_PASSING_FAMILIES the seed families run (passing_trials.SEED_FAMILIES; here the tuning and the
+held-out seeds, each printed in its own table)."""
 import os
 
+import pytest
 from laser_figures import figures_dir, trajectories_figure
-from passing_trials import kinds, print_table, run_table, run_trial
+from passing_trials import SEED_FAMILIES, kinds, print_table, run_table, run_trial
 
 TRIALS = int(os.environ.get("FLOORLOOP_PASSING_TRIALS", "3"))
+FAMILIES = os.environ.get("FLOORLOOP_PASSING_FAMILIES", "tuning,held-out").split(",")
+SAFE_PLANNERS = ("dwa", "dwa_passing")
 
 
-def test_dwa_with_the_passing_point_passes_every_opponent_without_collision(tmp_path):
-    results = run_table(TRIALS)
-    print_table(results, TRIALS)
+@pytest.mark.parametrize("family", FAMILIES)
+def test_the_dwa_planners_pass_every_opponent_without_collision(family):
+    assert family in SEED_FAMILIES, f"FLOORLOOP_PASSING_FAMILIES: one of {', '.join(SEED_FAMILIES)}, not {family!r}"
+    results = run_table(TRIALS, family=family)
+    print_table(results, TRIALS, family)
     for (kind, policy, planner), runs in results.items():
-        if planner == "dwa_passing":
+        if planner in SAFE_PLANNERS:
             separation = min(r.min_separation_m for r in runs)
-            print(f"{kind} vs {policy}: dwa_passing min separation {separation:.3f} m, "
+            print(f"{family}: {kind} vs {policy}: {planner} min separation {separation:.3f} m "
+                  f"(collision below {kinds()[kind].kinematics.collision_distance_m:.3f} m), "
                   f"success {sum(r.success for r in runs)}/{len(runs)}")
             assert not any(r.collided for r in runs)  # the bar: never below the collision distance
             assert sum(r.success for r in runs) >= 0.9 * len(runs)
     # The reference's failure case: a straight opponent, handled by giving way (no collision, goal reached).
-    assert all(r.success for r in results[("small robots", "straight", "dwa_passing")])
+    for kind in kinds():
+        assert all(r.success for r in results[(kind, "straight", "dwa_passing")])
+
+
+def test_passing_trajectories_picture(tmp_path):
     kind = kinds()["small robots"]
     runs = [(f"{planner} vs {policy}", *(lambda t: (t.own, t.other))(run_trial(planner, policy, kind, 7)))
             for policy in ("straight", "cooperative", "random") for planner in ("barrier", "dwa_passing")]
     path = trajectories_figure(figures_dir(tmp_path) / "passing_small_robots.png", runs,
                                "passing, small robots (own: blue, opponent: red)")
+    assert path.stat().st_size > 0
+    print(f"picture: {path}")
+    kind = kinds()["two bases"]
+    runs = [(f"{planner} vs {policy}", *(lambda t: (t.own, t.other))(run_trial(planner, policy, kind, 7)))
+            for policy in ("straight", "random") for planner in ("barrier", "dwa", "dwa_passing")]
+    path = trajectories_figure(figures_dir(tmp_path) / "passing_two_bases.png", runs,
+                               "passing, two MiR bases (own: blue, opponent: red)")
+    assert path.stat().st_size > 0
     print(f"picture: {path}")

@@ -1,8 +1,11 @@
 """Machine identification from the emulated MiR's safety scanners (sim_bridge/sensors/scan_dataset.py)
-by point counts and by ICP (host/vision/scan_identification.py), on a held-out set: the methods' settings
-were chosen on seed 1; these scans are seed 2. The truth is the layout the emulator scanned.
+by point counts, by ICP and by global registration (FPFH + RANSAC + ICP) (host/vision/scan_identification.py),
+on a held-out set: the methods' settings were chosen on seed 1; these scans are seed 2. The truth is the
+layout the emulator scanned.
 
-FLOORLOOP_SCAN_TRIALS sets the number of scans (make scenarios: 1000; here 150)."""
+FLOORLOOP_SCAN_TRIALS sets the number of scans (make scenarios: 1000; here 150); the global registration,
+some 30 times slower than ICP, runs on the first FLOORLOOP_SCAN_GLOBAL_TRIALS of them (make scenarios:
+1000; here 30)."""
 import math
 import os
 from dataclasses import replace
@@ -13,6 +16,7 @@ from laser_figures import figures_dir, identification_figure
 
 from floorloop.cells.description import DEFAULT_CELL, load_cell
 from floorloop.host.vision.scan_identification import (
+    GlobalRegistration,
     Icp,
     PointCounts,
     candidates_from_cell,
@@ -23,6 +27,7 @@ from floorloop.protocol.laser_scans import LaserScan, decode_scan
 from floorloop.sim_bridge.sensors.scan_dataset import CATALOGUE, generate
 
 TRIALS = int(os.environ.get("FLOORLOOP_SCAN_TRIALS", "150"))
+GLOBAL_TRIALS = min(TRIALS, int(os.environ.get("FLOORLOOP_SCAN_GLOBAL_TRIALS", "30")))
 HELD_OUT_SEED = 2
 MODELS = {m.name: m for m in CATALOGUE}
 
@@ -42,15 +47,24 @@ def identify_all(method, scans, layouts):
 def test_point_counts_identify_the_machine_on_held_out_scans(tmp_path):
     scans, layouts = generate(HELD_OUT_SEED, TRIALS)
     assert {len(m["machines"]) for m in layouts} <= {3, 4, 5, 6} and all(m["clutter"] for m in layouts)
-    results = {method.name: identify_all(method, scans, layouts) for method in (PointCounts(), Icp())}
-    print(f"\nmachine identification, {TRIALS} held-out scans (seed {HELD_OUT_SEED}), 3-6 machines, people and a base:")
-    print(f"{'method':<14}{'accuracy':>10}{'CPU ms/scan':>14}")
-    for name, (accuracy, seconds) in results.items():
-        print(f"{name:<14}{accuracy:>10.1%}{seconds * 1e3:>14.3f}")
-    counts, icp = results["point counts"], results["ICP"]
-    print(f"point counts {icp[1] / counts[1]:.0f}x faster than ICP per scan")
+    results = {method.name: (TRIALS, *identify_all(method, scans, layouts)) for method in (PointCounts(), Icp())}
+    # The global registration on the first GLOBAL_TRIALS, and ICP on the same ones for its ratio.
+    subset = (scans[:GLOBAL_TRIALS], layouts[:GLOBAL_TRIALS])
+    global_registration = GlobalRegistration()
+    results[global_registration.name] = (GLOBAL_TRIALS, *identify_all(global_registration, *subset))
+    icp_subset = identify_all(Icp(), *subset)
+    print(f"\nmachine identification, held-out scans (seed {HELD_OUT_SEED}), 3-6 machines, people and a base:")
+    print(f"{'method':<18}{'scans':>7}{'accuracy':>10}{'CPU ms/scan':>14}")
+    for name, (count, accuracy, seconds) in results.items():
+        print(f"{name:<18}{count:>7}{accuracy:>10.1%}{seconds * 1e3:>14.3f}")
+    (_, *counts), (_, *icp), (_, *fpfh) = results["point counts"], results["ICP"], results[global_registration.name]
+    print(f"point counts {icp[1] / counts[1]:.0f}x faster than ICP per scan; the global registration "
+          f"{fpfh[1] / icp_subset[1]:.0f}x slower than ICP on its {GLOBAL_TRIALS} scans (ICP there: {icp_subset[0]:.1%})")
     assert counts[0] >= 0.99
     assert icp[0] >= 0.95  # the baseline works: it is a fair comparison
+    # From no initial pose, on one or two seen sides of a box, it finds the machine most of the time only
+    # (the figure is printed): it must at least beat guessing among the 3-6 candidates by far.
+    assert fpfh[0] >= 0.5
     # The picture: the first scan, its boxes and the answer.
     points, _ = scan_points_world([decode_scan(m) for m in scans[0]])
     target = next(m for m in layouts[0]["machines"] if m["name"] == layouts[0]["target"])
@@ -64,9 +78,13 @@ def test_a_scan_with_no_valid_returns_gives_no_answer_and_says_why():
     empty = LaserScan("front", 1, 0.0, 0.0, -2.35, 0.0087, 0.05, 20.0, (0.39, 0.24, 0.2, 0, 0, 0.785),
                       np.zeros(541, np.uint16), np.zeros(541, np.uint8), (8.0, 1.5, 0.0))
     points, eye = scan_points_world([empty])
-    for method in (PointCounts(), Icp()):
+    for method in (PointCounts(), Icp(), GlobalRegistration()):
         answer = method.identify(points, (9.0, 1.5, 0.0), list(CATALOGUE), tuple(eye))
         assert answer.model is None and answer.reason == "no valid returns in the scans"
+    # Two stray returns amid the place (inside every body): nothing to register, no model fits.
+    for method in (Icp(), GlobalRegistration()):
+        stray = method.identify(np.array([[9.0, 1.5], [9.05, 1.5]]), (9.0, 1.5, 0.0), list(CATALOGUE), (8.0, 1.5))
+        assert stray.model is None and "no candidate model fits" in stray.reason
     far = PointCounts().identify(np.array([[0.0, 0.0]]), (9.0, 1.5, 0.0), list(CATALOGUE))
     assert far.model is None and "near the place" in far.reason
     with pytest.raises(ValueError, match="no base pose"):
@@ -103,7 +121,7 @@ def test_the_default_cell_machines_are_identified_from_the_working_positions():
         scans = [scanners.scan(name, base, 0.0, 1) for name in ("front", "rear")]
         points, eye = scan_points_world(scans)
         place, model = expected_place(cell, machine)
-        for method in (PointCounts(), Icp()):
+        for method in (PointCounts(), Icp(), GlobalRegistration()):
             answer = method.identify(points, place, candidates, tuple(eye))
             print(f"{machine}: {method.name} says {answer.model} ({answer.scores})")
             assert answer.model == model.name

@@ -32,6 +32,7 @@ import numpy as np
 from floorloop.cells.laser_specs import LOCAL_PLANNERS
 from floorloop.host.fleet.collision_avoidance import AvoidanceSettings, RobotMotion, SafetyFilter
 from floorloop.host.fleet.path_planner import Box
+from floorloop.host.geometry import wrap_angle
 
 Twist = tuple[float, float]
 
@@ -66,6 +67,28 @@ class Kinematics:
     angular_accel_rad_s2: float
     collision_distance_m: float  # centres closer than this collide
     margin_m: float = 0.08  # kept beyond the collision distance
+    max_reverse_m_s: float = 0.0  # backing away is an escape too (0: never reverses)
+
+
+def reach_radius_m(times_s: np.ndarray, speed_m_s: float, angular_rad_s: float, limits: Kinematics,
+                   step_s: float = 0.02) -> np.ndarray:
+    """How far a robot with these limits, now at speed_m_s turning at angular_rad_s, can be after each of
+    times_s from where its present velocity would take it: along the track it speeds up or brakes at its
+    linear acceleration (to its top speed or to its reverse limit); its heading turns away at its angular
+    acceleration (to its top rate), which takes it off the track sideways and short of the straight line.
+    A bound on its reachable set, a disc round the constant-velocity prediction that grows with look-ahead."""
+    k = limits
+    tau = np.arange(1, int(np.ceil(times_s.max() / step_s)) + 1) * step_s
+    speed = abs(speed_m_s)
+    faster = np.minimum(speed + k.linear_accel_m_s2 * tau, max(k.max_linear_m_s, speed))
+    slower = np.maximum(speed - k.linear_accel_m_s2 * tau, -k.max_reverse_m_s)
+    turned = np.minimum(np.minimum(abs(angular_rad_s) * tau + 0.5 * k.angular_accel_rad_s2 * tau ** 2,
+                                   k.max_angular_rad_s * tau), math.pi)
+    ahead = np.cumsum(faster - speed) * step_s
+    short = np.cumsum(speed - slower * np.cos(turned)) * step_s
+    sideways = np.cumsum(faster * np.sin(np.minimum(turned, math.pi / 2))) * step_s
+    radius = np.hypot(np.maximum(ahead, short), sideways)
+    return np.interp(times_s, tau, radius)
 
 
 @dataclass
@@ -79,6 +102,9 @@ class DwaSettings:
     clearance_weight: float = 0.4
     speed_weight: float = 0.15
     clearance_cap_m: float = 1.0  # clearance beyond this earns no more
+    # Robots that move on their own are given the reach of their limits (reach_radius_m) up to this
+    # look-ahead, and that reach beyond it: a worst case over the whole horizon would leave no twist.
+    reach_window_s: float = 1.0
 
 
 @dataclass
@@ -88,10 +114,19 @@ class Dwa:
     obstacles: Sequence[Box] = ()
     settings: DwaSettings = field(default_factory=DwaSettings)
     name: str = "dwa"
+    others: Kinematics | None = None  # the limits of robots that move on their own (None: our own)
     _current: dict[int, Twist] = field(default_factory=dict)
+    _seen: dict[int, tuple[float, float]] = field(default_factory=dict)  # robot: (time, heading) last call
 
     def filter(self, robots, now_s, goals=None, velocities=None) -> dict[int, Twist]:
         goals, velocities = goals or {}, velocities or {}
+        turning = {}  # the turn rate of each robot moving on its own, from its heading a call ago
+        for j in velocities:
+            if j in robots:
+                then = self._seen.get(j)
+                if then is not None and now_s > then[0]:
+                    turning[j] = wrap_angle(robots[j].heading_rad - then[1]) / (now_s - then[0])
+                self._seen[j] = (now_s, robots[j].heading_rad)
         result = {}
         for i, robot in robots.items():
             if not robot.driven:
@@ -102,75 +137,90 @@ class Dwa:
                 goal = (robot.x_m + robot.linear_m_s * h * math.cos(robot.heading_rad),
                         robot.y_m + robot.linear_m_s * h * math.sin(robot.heading_rad))
             others = [(j, r) for j, r in robots.items() if j != i]
-            result[i] = self._choose(i, robot, self.steer_goal(i, robot, goal, others, velocities), others, velocities)
+            steered = self.steer_goal(i, robot, goal, others, velocities)
+            result[i] = self._choose(i, robot, steered, others, velocities, turning)
         self._current.update(result)
         return result
 
     def steer_goal(self, robot_id, robot, goal, others, velocities) -> tuple[float, float]:
         return goal
 
-    def _other_paths(self, others, velocities, times: np.ndarray, robots_now: dict) -> np.ndarray:
-        """(others, steps, 2) positions of the other robots over the horizon, at their velocities."""
-        paths = []
+    def _other_paths(self, others, velocities, turning, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(others, steps, 2) positions of the other robots over the horizon at their velocities, and
+        (others, steps) how far from there each can be (its reach; 0 for the robots we drive)."""
+        paths, reach = [], []
+        limits = self.others or self.kinematics
+        window = np.minimum(times, self.settings.reach_window_s)
         for j, other in others:
+            spread = np.zeros(len(times))
             if j in velocities:
                 vx, vy = velocities[j]
-            elif j in robots_now:  # one we drive: its chosen twist of the last period
-                v, _ = robots_now[j]
+                spread = reach_radius_m(window, math.hypot(vx, vy), turning.get(j, 0.0), limits)
+            elif j in self._current:  # one we drive: its chosen twist of the last period
+                v, _ = self._current[j]
                 vx, vy = v * math.cos(other.heading_rad), v * math.sin(other.heading_rad)
             else:
                 vx = vy = 0.0
             paths.append(np.column_stack([other.x_m + vx * times, other.y_m + vy * times]))
-        return np.array(paths).reshape(len(paths), len(times), 2)
+            reach.append(spread)
+        return np.array(paths).reshape(len(paths), len(times), 2), np.array(reach).reshape(len(paths), len(times))
 
-    def _choose(self, i, robot: RobotMotion, goal, others, velocities) -> Twist:
+    def _rollouts(self, i, robot: RobotMotion):
+        """Target twists (S,) over the whole range (reverse to top speed, every turn rate), each reached from
+        the present twist at the acceleration limits and then held; the twist commanded for the next period
+        (S,) and the arcs (S, T) at the horizon's times (T,). Ramping to a target shows what braking hard,
+        or speeding off the line, does within the horizon (a window of constant twists round the present
+        one does not: from standstill, none of them gets anywhere)."""
         k, s = self.kinematics, self.settings
         v0, w0 = self._current.get(i, (0.0, 0.0))
+        v = np.union1d(np.linspace(-k.max_reverse_m_s, k.max_linear_m_s, s.linear_samples), [0.0, v0])
+        w = np.union1d(np.linspace(-k.max_angular_rad_s, k.max_angular_rad_s, s.angular_samples), [0.0, w0])
+        vt, wt = (a.ravel() for a in np.meshgrid(v, w))
+        dt = s.rollout_step_s / 2
+        fine = dt * np.arange(1, 2 * int(round(s.horizon_s / s.rollout_step_s)) + 1)
+        lin = v0 + np.clip(vt[:, None] - v0, -k.linear_accel_m_s2 * fine, k.linear_accel_m_s2 * fine)
+        ang = w0 + np.clip(wt[:, None] - w0, -k.angular_accel_rad_s2 * fine, k.angular_accel_rad_s2 * fine)
+        heading = robot.heading_rad + np.cumsum(ang, axis=1) * dt
+        mid = heading - ang * dt / 2  # each step's mean heading
+        x = robot.x_m + np.cumsum(lin * np.cos(mid), axis=1) * dt
+        y = robot.y_m + np.cumsum(lin * np.sin(mid), axis=1) * dt
         dv, dw = k.linear_accel_m_s2 * s.period_s, k.angular_accel_rad_s2 * s.period_s
-        v = np.linspace(max(0.0, v0 - dv), min(k.max_linear_m_s, v0 + dv), s.linear_samples)
-        w = np.linspace(max(-k.max_angular_rad_s, w0 - dw), min(k.max_angular_rad_s, w0 + dw), s.angular_samples)
-        vv, ww = (a.ravel() for a in np.meshgrid(v, w))
-        steps = int(round(s.horizon_s / s.rollout_step_s))
-        times = s.rollout_step_s * np.arange(1, steps + 1)
-        heading = robot.heading_rad + ww[:, None] * times  # (S, T)
-        # Exact arcs (straight lines where w is 0).
-        straight = np.abs(ww) < 1e-6
-        safe_w = np.where(straight, 1.0, ww)[:, None]
-        x = np.where(straight[:, None], robot.x_m + vv[:, None] * times * math.cos(robot.heading_rad),
-                     robot.x_m + vv[:, None] / safe_w * (np.sin(heading) - math.sin(robot.heading_rad)))
-        y = np.where(straight[:, None], robot.y_m + vv[:, None] * times * math.sin(robot.heading_rad),
-                     robot.y_m - vv[:, None] / safe_w * (np.cos(heading) - math.cos(robot.heading_rad)))
-        clearance = np.full(len(vv), np.inf)
-        first_hit = np.full(len(vv), np.inf)  # time of the first step inside the collision distance + margin
+        command_v, command_w = v0 + np.clip(vt - v0, -dv, dv), w0 + np.clip(wt - w0, -dw, dw)
+        return command_v, command_w, fine[1::2], x[:, 1::2], y[:, 1::2]
+
+    def _choose(self, i, robot: RobotMotion, goal, others, velocities, turning) -> Twist:
+        k, s = self.kinematics, self.settings
+        vv, ww, times, x, y = self._rollouts(i, robot)
         limit = k.collision_distance_m + k.margin_m
+        # slack: how far each twist's arc stays outside every other robot's reach grown by the collision
+        # distance and the margin, at its worst moment of the horizon (negative: it may meet it).
+        slack = np.full(len(vv), np.inf)
+        clearance = np.full(len(vv), np.inf)
         if others:
-            paths = self._other_paths(others, velocities, times, self._current)
-            gaps = np.hypot(x[:, None, :] - paths[None, :, :, 0], y[:, None, :] - paths[None, :, :, 1]).min(axis=1)
-            clearance = gaps.min(axis=1)
-            inside = gaps < limit
-            first_hit = np.where(inside.any(axis=1), times[np.argmax(inside, axis=1)], np.inf)
+            paths, reach = self._other_paths(others, velocities, turning, times)
+            gaps = np.hypot(x[:, None, :] - paths[None, :, :, 0], y[:, None, :] - paths[None, :, :, 1])
+            slack = (gaps - reach[None] - limit).min(axis=(1, 2))
+            clearance = gaps.min(axis=(1, 2))
         wall = self._wall_clearance(x, y)
         clearance = np.minimum(clearance, wall)
-        # Clear of every robot over the whole horizon: "could stop before it" is no safety against a robot
-        # that keeps coming, so a twist whose arc meets another's path inside the horizon is out.
-        admissible = ~np.isfinite(first_hit) & (wall > k.margin_m)
-        now_gap = min((math.hypot(robot.x_m - o.x_m, robot.y_m - o.y_m) for _, o in others), default=math.inf)
-        if others and now_gap < limit:  # already too close: only twists that open the gap
-            admissible = (gaps[:, 0] >= now_gap - 1e-9) & (wall > k.margin_m)
+        # Clear of every robot's reach over the whole horizon: "could stop before it" is no safety against
+        # a robot that keeps coming, so a twist whose arc may meet another inside the horizon is out.
+        admissible = (slack >= 0) & (wall > k.margin_m)
         if not admissible.any():
-            # Nothing stays clear: braking is no answer to a robot that keeps coming, so the twist that keeps
-            # clear longest (and then widest) is taken, off the line if that is where the room is.
-            least_bad = np.lexsort((clearance, np.minimum(first_hit, s.horizon_s + 1), wall > k.margin_m))[-1]
+            # Nothing is sure to stay clear: the twist whose worst moment is least bad (braking, backing
+            # away or turning off the line, whichever keeps the most room), among those clear of the walls.
+            least_bad = np.lexsort((clearance, slack, wall > k.margin_m))[-1]
             return float(vv[least_bad]), float(ww[least_bad])
         end = np.column_stack([x[:, -1], y[:, -1]])
         start_to_goal = math.hypot(goal[0] - robot.x_m, goal[1] - robot.y_m)
         progress = start_to_goal - np.hypot(goal[0] - end[:, 0], goal[1] - end[:, 1])
         score = (s.progress_weight * progress / max(k.max_linear_m_s * s.horizon_s, 1e-6)
-                 + s.clearance_weight * np.minimum(clearance, s.clearance_cap_m) / s.clearance_cap_m
+                 + s.clearance_weight * np.minimum(np.minimum(clearance, slack + limit), s.clearance_cap_m)
+                 / s.clearance_cap_m
                  + s.speed_weight * vv / k.max_linear_m_s)
         near_goal = start_to_goal < k.max_linear_m_s * s.period_s * 2
         if near_goal:  # arriving: slow down rather than orbit
-            score -= vv
+            score -= np.abs(vv)
         best = int(np.argmax(np.where(admissible, score, -np.inf)))
         return float(vv[best]), float(ww[best])
 
@@ -192,7 +242,10 @@ class Dwa:
 class DwaPassing(Dwa):
     passing_offset_m: float = 0.6  # r
     lookout_m: float = 4.0  # opponents further than this are not passed yet
+    keep_right_m: float = 0.3  # the right is taken unless the left leaves this much more room; a side once
+    # taken is kept unless the other leaves this much more room again (no dithering between the two)
     name: str = "dwa_passing"
+    _side: dict[int, int] = field(default_factory=dict)  # robot: +1 passing on the right, -1 on the left
 
     def steer_goal(self, robot_id, robot, goal, others, velocities):
         to_goal = np.array(goal) - (robot.x_m, robot.y_m)
@@ -208,13 +261,33 @@ class DwaPassing(Dwa):
             closing = (v @ -forward) > -0.05 or distance < 2 * self.kinematics.collision_distance_m
             if 0.0 < ahead < self.lookout_m and closing and ahead < np.hypot(*to_goal) + 0.5 and (
                     best is None or distance < best[0]):
-                best = (distance, offset)
+                best = (distance, offset, j, other)
         if best is None:
+            self._side.pop(robot_id, None)
             return goal
-        distance, offset = best
+        distance, offset, j, other = best
         line = offset / distance
         right = np.array([line[1], -line[0]])
-        point = np.array([robot.x_m, robot.y_m]) + line * distance / 2 + right * self.passing_offset_m
+        here = np.array([robot.x_m, robot.y_m])
+        velocity = np.array(velocities.get(j, (0.0, 0.0)))
+        room = {}
+        for side in (1, -1):
+            # The right of the line unless the opponent is heading there: the room each side leaves is the
+            # distance from its point to where the opponent will be when this robot gets there.
+            point = here + line * distance / 2 + side * right * self.passing_offset_m
+            arrive_s = float(np.hypot(*(point - here))) / self.kinematics.max_linear_m_s
+            then = np.array([other.x_m, other.y_m]) + velocity * arrive_s
+            walls = float(self._wall_clearance(point[None, None, 0], point[None, None, 1])[0])
+            room[side] = (float(np.hypot(*(point - then))) + self.keep_right_m * ((side == 1) + (side == self._side.get(robot_id)))
+                          - (np.inf if walls < self.kinematics.margin_m else 0.0), point)
+        side = max(room, key=lambda k: room[k][0])
+        # Within reach of the opponent the side is kept: going over to the other one now would cross in
+        # front of it (the opponent may speed up or turn into the crossing).
+        commit = 2 * (self.kinematics.collision_distance_m + self.kinematics.margin_m) + self.passing_offset_m
+        if robot_id in self._side and distance < commit:
+            side = self._side[robot_id]
+        self._side[robot_id] = side
+        point = room[side][1]
         return float(point[0]), float(point[1])
 
 

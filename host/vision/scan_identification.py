@@ -1,5 +1,6 @@
 """Which machine stands at a place, from a mobile base's 2D laser scans (protocol/laser_scans.py): the
-point-count method of the RoboCup logistics reference and ICP as its baseline, behind one interface.
+point-count method of the RoboCup logistics reference, ICP as its baseline and issue 15's global
+registration (FPFH + RANSAC, refined by the ICP), behind one interface.
 
 The question: the base stands near a place where a machine is expected (its pose from the cell file,
 [[machine]]) and asks which of the candidate models ([[machine_model]]: a body and its conveyor on the
@@ -16,6 +17,10 @@ score, or no model and the reason (no valid returns, nothing near the place).
   pose; its score is the share of those scan points the aligned outline explains (within inlier_m) times
   the share of the outline's sides that face the scanner and have scan points on them (0 when the
   registration moved the model further from its expected pose than a machine can be misplaced).
+- GlobalRegistration: the same ICP and score, started not from the expected pose but from where FPFH
+  features and RANSAC (Open3D, on the 2D clouds embedded at z = 0 with their 2D normals) put the model
+  among the scan points near the place, from no initial pose; each RANSAC result is tried at its four
+  quarter turns (a box's sides look alike to the features), the best fit kept.
 """
 from __future__ import annotations
 
@@ -26,11 +31,15 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+import open3d as o3d
 from scipy.spatial import cKDTree
 
 from floorloop.cells.description import CellDescription
 from floorloop.cells.laser_specs import MachineModel, machine_model
+from floorloop.host.vision.clouds.preprocess import to_cloud
 from floorloop.protocol.laser_scans import LaserScan
+
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # RANSAC warns on every sparse match
 
 Pose2 = tuple[float, float, float]
 
@@ -186,26 +195,41 @@ class Icp:
         scores = {}
         for model in candidates:
             outline, normals, tree = self._outline(model)
-            rotation, translation = self._register(local, tree, outline)
-            # The scan in the model's frame: x_model = R^T (x - t).
-            aligned = (local - translation) @ rotation
-            distance, _ = tree.query(aligned, distance_upper_bound=self.inlier_m)
-            explained = float(np.mean(np.isfinite(distance)))
-            facing = np.ones(len(outline), bool)
-            if scanner is not None:
-                eye = (scanner - translation) @ rotation
-                facing = np.einsum("ij,ij->i", normals, eye - outline) > 0
-            supported, _ = cKDTree(aligned).query(outline[facing], distance_upper_bound=self.inlier_m)
-            covered = float(np.mean(np.isfinite(supported))) if facing.any() else 0.0
-            plausible = (math.hypot(*translation) <= self.max_shift_m
-                         and abs(math.atan2(rotation[1, 0], rotation[0, 0])) <= self.max_turn_rad)
-            scores[model.name] = explained * covered if plausible else 0.0
+            fits = [self._fit(local, scanner, outline, normals, tree, start) for start in self._starts(model, local, scanner)]
+            # The best fit; between fits that explain the scan equally well (a view that cannot tell a
+            # box from its half turn), the one nearer the expected pose.
+            score, shift, turn = max(fits, key=lambda f: (round(f[0], 2), -f[1]), default=(0.0, math.inf, math.inf))
+            plausible = shift <= self.max_shift_m and turn <= self.max_turn_rad
+            scores[model.name] = score if plausible else 0.0
         best = max(scores, key=scores.get)
+        if scores[best] <= 0.0:
+            return Identification(None, scores, "no candidate model fits the scan points near the place", len(local),
+                                  time.process_time() - started)
         return Identification(best, scores, points_used=len(local), seconds=time.process_time() - started)
 
-    def _register(self, scan: np.ndarray, tree: cKDTree, outline: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """R, t with outline point p at R p + t, fitted to the scan points (point-to-point ICP)."""
-        rotation, translation = np.eye(2), np.zeros(2)
+    def _fit(self, local, scanner, outline, normals, tree, start) -> tuple[float, float, float]:
+        """ICP from start: (score, shift m and turn rad of the fitted model from the expected pose)."""
+        rotation, translation = self._register(local, tree, outline, start)
+        # The scan in the model's frame: x_model = R^T (x - t).
+        aligned = (local - translation) @ rotation
+        distance, _ = tree.query(aligned, distance_upper_bound=self.inlier_m)
+        explained = float(np.mean(np.isfinite(distance)))
+        facing = np.ones(len(outline), bool)
+        if scanner is not None:
+            eye = (scanner - translation) @ rotation
+            facing = np.einsum("ij,ij->i", normals, eye - outline) > 0
+        supported, _ = cKDTree(aligned).query(outline[facing], distance_upper_bound=self.inlier_m)
+        covered = float(np.mean(np.isfinite(supported))) if facing.any() else 0.0
+        return explained * covered, math.hypot(*translation), abs(math.atan2(rotation[1, 0], rotation[0, 0]))
+
+    def _starts(self, model: MachineModel, scan: np.ndarray, scanner) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Where the registration starts: the expected pose (the place's frame)."""
+        return [(np.eye(2), np.zeros(2))]
+
+    def _register(self, scan: np.ndarray, tree: cKDTree, outline: np.ndarray,
+                  start: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """R, t with outline point p at R p + t, fitted to the scan points (point-to-point ICP) from start."""
+        rotation, translation = start
         for _ in range(self.iterations):
             moved = (scan - translation) @ rotation
             distance, index = tree.query(moved, distance_upper_bound=self.reject_m)
@@ -227,5 +251,96 @@ class Icp:
         return rotation, translation
 
 
-METHODS = {"point counts": PointCounts, "ICP": Icp}
+def _kabsch_2d(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation and translation (a proper one, no mirror) that best take source points onto target."""
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    u, _, vt = np.linalg.svd((source - mu_s).T @ (target - mu_t))
+    rotation = vt.T @ u.T
+    if np.linalg.det(rotation) < 0:
+        vt[-1] *= -1
+        rotation = vt.T @ u.T
+    return rotation, mu_t - rotation @ mu_s
+
+
+def _embedded(points_xy: np.ndarray, normals_xy: np.ndarray, voxel_m: float, feature_radius_m: float):
+    """A 2D cloud in 3D at z = 0 with its 2D normals, down-sampled, and its FPFH features (Open3D)."""
+    cloud = to_cloud(np.column_stack([points_xy, np.zeros(len(points_xy))]))
+    cloud.normals = o3d.utility.Vector3dVector(np.column_stack([normals_xy, np.zeros(len(normals_xy))]))
+    down = cloud.voxel_down_sample(voxel_m)
+    normals = np.asarray(down.normals)
+    # Averaged normals shrink in a voxel: unit length again (FPFH's angles assume it).
+    down.normals = o3d.utility.Vector3dVector(normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-9))
+    search = o3d.geometry.KDTreeSearchParamHybrid(radius=feature_radius_m, max_nn=100)
+    return down, o3d.pipelines.registration.compute_fpfh_feature(down, search)
+
+
+def scan_normals(points_xy: np.ndarray, eye_xy: np.ndarray | None, neighbours: int = 8) -> np.ndarray:
+    """Each scan point's 2D normal: the direction of least spread of its nearest neighbours (PCA),
+    turned towards the scanner (a surface is seen from its outside)."""
+    k = min(neighbours, len(points_xy))
+    _, index = cKDTree(points_xy).query(points_xy, k)
+    near = points_xy[index.reshape(len(points_xy), k)]
+    centred = near - near.mean(axis=1, keepdims=True)
+    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
+    normals = vectors[:, :, 0]  # eigh sorts ascending: the first is the least spread
+    if eye_xy is not None:
+        normals *= np.where(np.einsum("ij,ij->i", normals, eye_xy - points_xy) < 0, -1.0, 1.0)[:, None]
+    return normals
+
+
+@dataclass
+class GlobalRegistration(Icp):
+    """Issue 15's global registration on the scans: each model's outline and the scan points near the place
+    as 2D clouds embedded in 3D (z = 0, their 2D normals), matched by FPFH features and RANSAC (Open3D) from
+    no initial pose, the result refined by the ICP above and scored as it is (so the two differ only in
+    where the registration starts: nowhere in particular, or the expected pose)."""
+    reach_m: float = 0.15  # a registration from nowhere fits whatever is there: the place's neighbourhood only
+    voxel_m: float = 0.03
+    feature_radius_m: float = 0.3
+    feature_matches: int = 8
+    restarts: int = 4  # RANSAC runs (seeds seed, seed + 1, ...), each fit refined and the best kept
+    ransac_iterations: int = 20000
+    ransac_confidence: float = 0.999
+    seed: int = 0
+    name: str = "FPFH+RANSAC+ICP"
+    _features: dict = field(default_factory=dict, repr=False)
+
+    def _starts(self, model, scan, scanner):
+        registration = o3d.pipelines.registration
+        if model not in self._features:
+            points, normals = outline_points(model)
+            self._features[model] = _embedded(points, normals, self.voxel_m, self.feature_radius_m)
+        model_down, model_features = self._features[model]
+        if len(scan) < 3:
+            return []
+        scene_down, scene_features = _embedded(scan, scan_normals(scan, scanner), self.voxel_m, self.feature_radius_m)
+        # Each scan point's feature_matches nearest model points in feature space: a side's points all
+        # look alike, so the one nearest is seldom the right one; RANSAC (Open3D) finds the consistent set.
+        _, nearest = cKDTree(np.asarray(model_features.data).T).query(np.asarray(scene_features.data).T,
+                                                                        self.feature_matches)
+        nearest = nearest.reshape(len(scene_down.points), self.feature_matches)
+        pairs = np.column_stack([np.repeat(np.arange(len(nearest)), self.feature_matches), nearest.ravel()])
+        distance = 2 * self.voxel_m
+        starts = []
+        quarter = np.array([[0.0, -1.0], [1.0, 0.0]])
+        for restart in range(self.restarts):
+            o3d.utility.random.seed(self.seed + restart)
+            result = registration.registration_ransac_based_on_correspondence(
+                scene_down, model_down, o3d.utility.Vector2iVector(pairs.astype(np.int32)), distance,
+                registration.TransformationEstimationPointToPoint(False), 3,
+                [registration.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                 registration.CorrespondenceCheckerBasedOnDistance(distance)],
+                registration.RANSACConvergenceCriteria(self.ransac_iterations, self.ransac_confidence))
+            inliers = np.asarray(result.correspondence_set)
+            if len(inliers) < 3:  # no consensus
+                continue
+            # A 3D rigid fit of points in a plane may turn the plane over (a mirror in 2D): the proper 2D
+            # fit of RANSAC's inliers instead.
+            rotation, translation = _kabsch_2d(np.asarray(model_down.points)[inliers[:, 1], :2],
+                                               np.asarray(scene_down.points)[inliers[:, 0], :2])
+            # A box's sides look alike: its features cannot tell its quarter turns apart, so each is tried.
+            starts += [(rotation @ np.linalg.matrix_power(quarter, k), translation) for k in range(4)]
+        return starts
+
+METHODS = {"point counts": PointCounts, "ICP": Icp, "global registration": GlobalRegistration}
 DEFAULT_METHOD = "point counts"

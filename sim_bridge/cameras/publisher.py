@@ -1,7 +1,8 @@
 """The cell's cameras as emulated devices: each renders the world at its rate (in sim time) and
 publishes its frames on zenoh as a real camera's driver would, under
 floorloop/<cell>/camera/<name>/frame (cells/zenoh_keys.py; protocol/camera_frames.py: JPEG, grayscale, 58-byte
-header with the capture time and the rolling shutter's readout time).
+header with the capture time and the rolling shutter's readout time; raw 8-bit grey instead where the
+cell's camera says frame_encoding = "raw", as an industrial camera's mono8 stream).
 
 Faults per camera: dropout for a duration, a lower frame rate, an exposure gain. Faults of the cell's light
 (every camera sees them; lighting.py): its level (light_level) and a patch of shadow or light moving
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from floorloop.cells.zenoh_keys import camera_frame
-from floorloop.protocol.camera_frames import CameraFrame, encode_frame
+from floorloop.protocol.camera_frames import CameraFrame, Encoding, encode_frame
 from floorloop.sim_bridge.cameras.camera_model import RobotView
 from floorloop.sim_bridge.cameras.chessboard_views import ChessboardViewRenderer, calibration_poses
 from floorloop.sim_bridge.cameras.lighting import LightState, Patch
@@ -96,8 +97,10 @@ class EmulatedCameras:
             if image is None:
                 views = views or self.robot_views()
                 image = camera.renderer.render(views, now, camera.exposure_gain, self.light)
-            readout_s = camera.renderer.spec.readout_s
-            self._publishers[name].put(encode_frame(CameraFrame(name, camera.frame_id, now, image, readout_s=readout_s)))
+            spec = camera.renderer.spec
+            encoding = Encoding.RAW_GRAY8 if spec.frame_encoding == "raw" else Encoding.JPEG
+            self._publishers[name].put(encode_frame(CameraFrame(name, camera.frame_id, now, image, encoding,
+                                                                readout_s=spec.readout_s)))
             camera.frames_sent += 1
 
     def inject_fault(self, fault: dict) -> None:

@@ -29,6 +29,17 @@ MarkerView.homography_residual_px). Motion blur averages sub-poses spread over t
 rolling shutter (readout_s) moves each projected point on to when its row is exposed (rows in
 protocol/camera_frames.py's timing), so a moving plate is displaced and leans. Vignetting, the
 light (lighting.py: level, patches, flicker), the exposure gain and the sensor noise follow, in that order.
+
+Incremental rendering (the default; CameraRenderer(incremental=False) is the reference it is tested
+and benchmarked against). Only the robots' windows are drawn over the static scene, as in the
+reference, but: every robot's sub-poses are placed in one vectorised projection; each group of
+robots sharing a window gets the sub-poses its own fastest robot needs (the reference gives every
+robot the frame's fastest robot's; see OWN_SUBPOSE_SPACING_PX), and a robot whose corners move less
+than STILL_PX over the exposure is drawn at its mid-exposure pose alone; a group placed exactly as in the previous frame
+(same pixels, same window) keeps its drawn window, since it would be drawn the same. So a frame is
+still a function of the seed, the robots and the frame index. What differs from the reference is
+the blur of slow robots, sampled with fewer sub-poses (tests/test_incremental_render.py: pixel
+differences and the markers' detected corners).
 """
 from __future__ import annotations
 
@@ -55,6 +66,7 @@ from floorloop.sim_bridge.cameras.floor_scene import (
     vignette,
 )
 from floorloop.sim_bridge.cameras.lighting import CameraLight, LightState
+from floorloop.sim_bridge.cameras.raster import fill_convex, overlap, overlapping_groups, warp_image, window_of
 
 BODY_GREY = 45.0  # the robot's sides, seen away from the nadir (grey levels, before vignetting and gain)
 ROBOT_SUPERSAMPLING = 4  # per pixel side, robots
@@ -63,6 +75,12 @@ SUBPOSE_SPACING_PX = 0.5  # motion between blur sub-poses
 MAX_SUBPOSES = 5
 NOISE_BANK_FRAMES = 4
 NOISE_BANK_MARGIN_PX = 64  # each frame's noise is a randomly offset window of a bank frame
+# Incremental rendering: a robot's corners moving less than STILL_PX over the exposure are drawn at one
+# pose; a moving robot's sub-poses at most OWN_SUBPOSE_SPACING_PX apart (half the frame-wide rule's) and
+# no more of them than the frame-wide rule's, so that its blur is as close to a fine one's as the
+# reference renderer's (tests/test_incremental_render.py).
+STILL_PX = 0.05
+OWN_SUBPOSE_SPACING_PX = 0.25
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +103,14 @@ class _Sticker:
         return cls(plate.albedo, marker_corners.astype(np.float32))
 
 @dataclass(frozen=True, eq=False)
+class _DrawnWindow:
+    """A group's window as drawn in a frame, and the placement it was drawn from."""
+    window: tuple[tuple[int, int], tuple[int, int]]
+    pixels: np.ndarray  # the group's placements' pixels, in drawing order
+    image: np.ndarray  # uint8, before the light and noise
+
+
+@dataclass(frozen=True, eq=False)
 class _Placement:
     """One robot in one frame: its shape's pixels at each blur sub-pose, and the window they span."""
     spec: RobotSpec
@@ -105,11 +131,14 @@ class CameraRenderer:
 
     The seed (non-negative) and the camera's name choose the sensor noise: a frame is a function of
     the seed, the robots and the frame index round(t_s * rate_hz), nothing else. chessboard, if
-    given as (x_m, y_m, yaw_rad), lays a calibration board on the floor (see Chessboard)."""
+    given as (x_m, y_m, yaw_rad), lays a calibration board on the floor (see Chessboard). incremental
+    False: the reference render (see the module docstring)."""
 
     def __init__(self, cell: CellDescription, spec: CameraSpec, seed: int,
-                 chessboard: tuple[float, float, float] | None = None):
+                 chessboard: tuple[float, float, float] | None = None, incremental: bool = True):
         self.cell = cell
+        self.incremental = incremental
+        self._drawn: dict[tuple[int, ...], _DrawnWindow] = {}  # the last frame's groups (incremental)
         self.spec = spec
         self.camera = CameraModel(spec)
         self._seed = [seed, zlib.crc32(spec.name.encode())]
@@ -133,10 +162,13 @@ class CameraRenderer:
         fault to inject: 0 is a dead camera, 3 a blown-out one), and so does the cell's light
         (lighting.py) with light's level and patches."""
         frame = self._background.copy()
-        subposes = self._subpose_count(robots)
-        placements = [p for p in (self._place(r, subposes) for r in robots) if p is not None]
-        for group in _overlapping_groups(placements):
-            self._draw(frame, group, subposes)
+        if self.incremental:
+            self._draw_incremental(frame, robots)
+        else:
+            subposes = self._subpose_count(robots)
+            placements = [p for p in (self._place(r, subposes) for r in robots) if p is not None]
+            for group in overlapping_groups(placements):
+                self._draw(frame, group, subposes)
         gain = self._light.gain(light or LightState(), t_s) * exposure_gain
         if isinstance(gain, np.ndarray):
             frame = cv2.convertScaleAbs(frame * gain)
@@ -152,11 +184,11 @@ class CameraRenderer:
         placements = [p for p in (self._place(r, 1) for r in robots) if p is not None]
         bodies = [p.silhouette for p in placements]
         truth = {t.marker_id: t.corners_px for t, outline in self._targets
-                 if not any(_overlap(outline, body) for body in bodies)}
+                 if not any(overlap(outline, body) for body in bodies)}
         for p in placements:
             margin_m = (p.spec.body_size_m - self.cell.markers.robot_marker_size_m) / 2
             above = [q for q in placements if q.spec.height_m > p.spec.height_m]
-            hidden = any(_overlap(p.marker.corners_px, q.silhouette) for q in above)
+            hidden = any(overlap(p.marker.corners_px, q.silhouette) for q in above)
             if p.marker.visible_in(self.camera, margin_m) and not hidden:
                 truth[p.marker.marker_id] = p.marker.corners_px
         return truth
@@ -177,13 +209,7 @@ class CameraRenderer:
 
     def _subpose_count(self, robots: Sequence[RobotView]) -> int:
         """Enough sub-poses that the fastest robot's corners move at most SUBPOSE_SPACING_PX between two."""
-        fastest_px = 0.0
-        for r in robots:
-            spec = self._robot(r.id)
-            speed_m_s = math.hypot(r.vx_m_s, r.vy_m_s) + abs(r.omega_rad_s) * spec.body_size_m / math.sqrt(2)
-            # A tilted camera's nearest plate points are about cos(tilt) nearer than its height.
-            scale_px_m = max(self.spec.fx_px, self.spec.fy_px) / ((self.spec.z_m - spec.height_m) * -self.camera.R[2, 2])
-            fastest_px = max(fastest_px, speed_m_s * self.spec.exposure_s * scale_px_m)
+        fastest_px = max((self._motion_px(r) for r in robots), default=0.0)
         return min(MAX_SUBPOSES, 1 + math.ceil(fastest_px / SUBPOSE_SPACING_PX))
 
     def _robot(self, robot_id: int) -> RobotSpec:
@@ -217,6 +243,101 @@ class CameraRenderer:
         marker = MarkerView(robot.id, world[middle], pixels[middle])
         return _Placement(spec, marker, pixels.reshape(subposes, 12, 2), tuple(lo), tuple(hi))
 
+    def _draw_incremental(self, frame: np.ndarray, robots: Sequence[RobotView]) -> None:
+        """The robots over the scene in frame, each group at its own sub-pose count, unchanged groups
+        from the last frame's windows (see the module docstring)."""
+        counts = self._subpose_counts(robots)
+        while True:  # a group's members all get its largest count (windows grow: group again)
+            placements = self._place_all(robots, counts)
+            groups = overlapping_groups(placements)
+            grouped = {p.spec.id: max(len(q.pixels) for q in group) for group in groups for p in group}
+            if all(grouped[p.spec.id] == len(p.pixels) for p in placements):
+                break
+            counts = [grouped.get(r.id, n) for r, n in zip(robots, counts)]
+        drawn = {}
+        for group in groups:
+            key = tuple(p.spec.id for p in group)  # in drawing order
+            window, subposes = window_of(group), len(group[0].pixels)
+            pixels = np.concatenate([p.pixels for p in group])
+            last = self._drawn.get(key)
+            if last is not None and last.window == window and np.array_equal(last.pixels, pixels):
+                (x0, y0), (x1, y1) = window
+                frame[y0:y1, x0:x1] = last.image
+            else:
+                last = _DrawnWindow(window, pixels, self._draw(frame, group, subposes))
+            drawn[key] = last
+        self._drawn = drawn
+
+    def _subpose_counts(self, robots: Sequence[RobotView]) -> list[int]:
+        """Each robot's own sub-pose count (see STILL_PX), at most the frame-wide rule's."""
+        motion_px = [self._motion_px(r) for r in robots]
+        most = min(MAX_SUBPOSES, 1 + math.ceil(max(motion_px, default=0.0) / SUBPOSE_SPACING_PX))
+        return [1 if px < STILL_PX else min(most, 1 + math.ceil(px / OWN_SUBPOSE_SPACING_PX)) for px in motion_px]
+
+    def _motion_px(self, r: RobotView) -> float:
+        """About how far the robot's fastest corner moves over the exposure, in pixels."""
+        spec = self._robot(r.id)
+        speed_m_s = math.hypot(r.vx_m_s, r.vy_m_s) + abs(r.omega_rad_s) * spec.body_size_m / math.sqrt(2)
+        # A tilted camera's nearest plate points are about cos(tilt) nearer than its height.
+        scale_px_m = max(self.spec.fx_px, self.spec.fy_px) / ((self.spec.z_m - spec.height_m) * -self.camera.R[2, 2])
+        return speed_m_s * self.spec.exposure_s * scale_px_m
+
+    def _place_all(self, robots: Sequence[RobotView], counts: Sequence[int]) -> list[_Placement]:
+        """_place for every robot at its count, in one projection: the same points, in the same order."""
+        if not robots:
+            return []
+        marker_m = self.cell.markers.robot_marker_size_m
+        specs = [self._robot(r.id) for r in robots]
+        n = np.asarray(counts)
+        rows = np.repeat(np.arange(len(robots)), n)  # a row per sub-pose
+        k = np.arange(len(rows)) - np.repeat(np.cumsum(n) - n, n)
+        dt_s = self.spec.exposure_s * ((k + 0.5) / n[rows] - 0.5)
+        x, y, h, vx, vy, omega = (np.array(values, dtype=float)[rows] for values in zip(*(
+            (r.x_m, r.y_m, r.heading_rad, r.vx_m_s, r.vy_m_s, r.omega_rad_s) for r in robots)))
+        body_m = np.array([s.body_size_m for s in specs])[rows]
+        height_m = np.array([s.height_m for s in specs])[rows]
+        cx, cy, heading = x + vx * dt_s, y + vy * dt_s, h + omega * dt_s
+        c, s = np.cos(heading), np.sin(heading)
+        world = np.empty((len(rows), 12, 3))
+        for j, (edge_m, z_m) in enumerate(((body_m, 0.0), (body_m, height_m), (marker_m, height_m))):
+            fx, fy, rx, ry = c * edge_m / 2, s * edge_m / 2, s * edge_m / 2, -c * edge_m / 2
+            for corner, (a, b) in enumerate(((1, -1), (1, 1), (-1, 1), (-1, -1))):  # f - r, f + r, r - f, -f - r
+                world[:, 4 * j + corner, 0] = cx + (a * fx + b * rx)
+                world[:, 4 * j + corner, 1] = cy + (a * fy + b * ry)
+            world[:, 4 * j:4 * j + 4, 2] = np.broadcast_to(np.asarray(z_m, dtype=float).reshape(-1, 1), (len(rows), 4))
+        world = world.reshape(-1, 3)
+        visible = np.logical_and.reduceat(self.camera.in_view(world), np.cumsum(np.concatenate([[0], n[:-1]])) * 12)
+        pixels = self.camera.project(world)
+        if self.spec.readout_s > 0:
+            world, pixels = self._rolling_shutter_all(world, pixels, *(np.repeat(v, 12) for v in (cx, cy, vx, vy, omega)))
+        placements, start = [], 0
+        for i, (r, spec, count) in enumerate(zip(robots, specs, counts)):
+            points = slice(12 * start, 12 * (start + count))
+            start += count
+            if not visible[i]:
+                continue
+            lo = np.maximum(np.floor(pixels[points].min(axis=0)).astype(int) - 1, 0)
+            hi = np.minimum(np.ceil(pixels[points].max(axis=0)).astype(int) + 2, (self.spec.width_px, self.spec.height_px))
+            if (hi <= lo).any():
+                continue
+            middle = slice(points.start + 12 * (count // 2) + 8, points.start + 12 * (count // 2) + 12)
+            placements.append(_Placement(spec, MarkerView(r.id, world[middle], pixels[middle]),
+                                         pixels[points].reshape(count, 12, 2), tuple(lo), tuple(hi)))
+        return placements
+
+    def _rolling_shutter_all(self, world: np.ndarray, pixels: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+                             vx: np.ndarray, vy: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """_rolling_shutter for points of many robots: each point's sub-pose centre and robot's velocity given."""
+        offsets_x, offsets_y = world[:, 0] - cx, world[:, 1] - cy
+        moved = world.copy()
+        for _ in range(2):
+            row_s = row_offsets_s(pixels[:, 1], self.spec.height_px, self.spec.readout_s)
+            c, s = np.cos(omega * row_s), np.sin(omega * row_s)
+            moved[:, 0] = cx + vx * row_s + c * offsets_x - s * offsets_y
+            moved[:, 1] = cy + vy * row_s + s * offsets_x + c * offsets_y
+            pixels = self.camera.project(moved)
+        return moved, pixels
+
     def _rolling_shutter(self, robot: RobotView, world: np.ndarray, pixels: np.ndarray,
                          dt_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """world (sub-poses x 12 points, at the sub-poses' times) moved on by the robot's motion to
@@ -232,27 +353,30 @@ class CameraRenderer:
             pixels = self.camera.project(moved)
         return moved, pixels
 
-    def _draw(self, frame: np.ndarray, group: list[_Placement], subposes: int) -> None:
+    def _draw(self, frame: np.ndarray, group: list[_Placement], subposes: int) -> np.ndarray:
         """Robots that share a window, supersampled, over the scene; the sub-poses averaged (motion
-        blur); bodies before plates, lower before higher, so equal-height neighbours' plates stay on top."""
-        (x0, y0), (x1, y1) = _window(group)
+        blur); bodies before plates, lower before higher, so equal-height neighbours' plates stay on top.
+        Returns the window drawn (a view of frame)."""
+        (x0, y0), (x1, y1) = window_of(group)
         n = ROBOT_SUPERSAMPLING
         scene = cv2.resize(self._scene[y0:y1, x0:x1], None, fx=n, fy=n, interpolation=cv2.INTER_NEAREST)
         total = np.zeros_like(scene)
         layers = sorted((p.spec.height_m, layer, i) for i, p in enumerate(group) for layer in (0, 1))
+        canvas_points = [(p.pixels - (x0, y0) + 0.5) * n - 0.5 for p in group]
         for k in range(subposes):
-            canvas = scene.copy()
+            canvas = scene.copy() if k < subposes - 1 else scene  # the last sub-pose may paint the scene itself
             for _, layer, i in layers:
-                points = (group[i].pixels[k] - (x0, y0) + 0.5) * n - 0.5
+                points = canvas_points[i][k]
                 if layer == 0:
-                    _fill(canvas, cv2.convexHull(points[:8].astype(np.float32)), BODY_GREY)
+                    fill_convex(canvas, cv2.convexHull(points[:8].astype(np.float32)), BODY_GREY)
                 else:
                     sticker = self._stickers[group[i].spec.id]
-                    _warp(canvas, sticker.image, sticker.marker_corners, points[8:12])
+                    warp_image(canvas, sticker.image, sticker.marker_corners, points[8:12])
             total += canvas
         exposed = cv2.resize(total, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
         exposed *= self._vignette[y0:y1, x0:x1] / subposes
         frame[y0:y1, x0:x1] = np.rint(exposed).clip(0, 255).astype(np.uint8)
+        return frame[y0:y1, x0:x1].copy()
 
     def _noise(self, frame_index: int) -> np.ndarray:
         """This frame's sensor noise: a window of a bank frame, both chosen by the seed and frame index."""
@@ -260,76 +384,3 @@ class CameraRenderer:
         bank = int(rng.integers(NOISE_BANK_FRAMES))
         dy, dx = rng.integers(NOISE_BANK_MARGIN_PX + 1, size=2)
         return self._noise_bank[bank, dy:dy + self.spec.height_px, dx:dx + self.spec.width_px]
-
-
-def _fill(canvas: np.ndarray, polygon: np.ndarray, grey: float, shift: int = 8) -> None:
-    """A convex polygon, vertices to 1/2^shift pixel. OpenCV fills every pixel whose centre is within
-    half a pixel of the outline, so the outline goes in by half a pixel first."""
-    vertices = np.rint(_inset(polygon.reshape(-1, 2), 0.5) * (1 << shift)).astype(np.int32)
-    cv2.fillConvexPoly(canvas, vertices, grey, lineType=cv2.LINE_8, shift=shift)
-
-
-def _inset(polygon: np.ndarray, distance: float) -> np.ndarray:
-    """A convex polygon with every edge moved inwards by distance."""
-    following = np.concatenate([polygon[1:], polygon[:1]])
-    edges = following - polygon
-    normals = np.column_stack([-edges[:, 1], edges[:, 0]]) / np.sqrt(np.einsum("ij,ij->i", edges, edges))[:, None]
-    area2 = np.sum(polygon[:, 0] * following[:, 1] - following[:, 0] * polygon[:, 1])
-    normals *= np.sign(area2)  # now pointing inwards
-    previous = np.concatenate([normals[-1:], normals[:-1]])
-    return polygon + distance * (normals + previous) / (1 + np.einsum("ij,ij->i", normals, previous))[:, None]
-
-
-def _warp(canvas: np.ndarray, image: np.ndarray, image_corners: np.ndarray, canvas_corners: np.ndarray) -> None:
-    """Paint image onto canvas by the homography taking image_corners to canvas_corners. With
-    BORDER_TRANSPARENT, OpenCV fades the image's edge into the canvas over one source pixel, which
-    puts it, on average, where it belongs (half a pixel outside the outermost pixel centres). Only the
-    bounding box of the image's outline is visited (cheaper)."""
-    H = cv2.getPerspectiveTransform(image_corners, canvas_corners.astype(np.float32))
-    rows, cols = image.shape
-    outline = np.array([[-1, -1], [cols, -1], [cols, rows], [-1, rows]], dtype=np.float32).reshape(-1, 1, 2)
-    outline = cv2.perspectiveTransform(outline, H).reshape(-1, 2)
-    x0, y0 = np.maximum(np.floor(outline.min(axis=0)).astype(int), 0)
-    x1, y1 = np.minimum(np.ceil(outline.max(axis=0)).astype(int) + 1, canvas.shape[::-1])
-    if x1 <= x0 or y1 <= y0:
-        return
-    shifted = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]]) @ H
-    cv2.warpPerspective(image, shifted, (x1 - x0, y1 - y0), dst=canvas[y0:y1, x0:x1], flags=cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_TRANSPARENT)
-
-
-def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
-    area, _ = cv2.intersectConvexConvex(a.reshape(-1, 1, 2).astype(np.float32), b.reshape(-1, 1, 2).astype(np.float32))
-    return area > 0
-
-
-def _overlapping_groups(placements: list[_Placement]) -> list[list[_Placement]]:
-    """Placements whose windows overlap, directly or through the union window of others: each group is
-    drawn at once over the static scene, so no group may reach into another's window."""
-    groups = [([p], (p.lo, p.hi)) for p in placements]  # each with its window
-    merged = True
-    while merged:
-        merged = False
-        for a in range(len(groups)):
-            for b in range(a + 1, len(groups)):
-                if _windows_overlap(groups[a][1], groups[b][1]):
-                    members, window = groups.pop(b)
-                    groups[a] = (groups[a][0] + members, _union(groups[a][1], window))
-                    merged = True
-                    break
-            if merged:
-                break
-    return [members for members, _ in groups]
-
-
-def _window(group: list[_Placement]) -> tuple[tuple[int, int], tuple[int, int]]:
-    return ((min(p.lo[0] for p in group), min(p.lo[1] for p in group)),
-            (max(p.hi[0] for p in group), max(p.hi[1] for p in group)))
-
-
-def _union(a: tuple[tuple[int, int], tuple[int, int]], b: tuple[tuple[int, int], tuple[int, int]]):
-    return (min(a[0][0], b[0][0]), min(a[0][1], b[0][1])), (max(a[1][0], b[1][0]), max(a[1][1], b[1][1]))
-
-
-def _windows_overlap(a: tuple[tuple[int, int], tuple[int, int]], b: tuple[tuple[int, int], tuple[int, int]]) -> bool:
-    return a[0][0] < b[1][0] and b[0][0] < a[1][0] and a[0][1] < b[1][1] and b[0][1] < a[1][1]

@@ -1,4 +1,6 @@
-"""The MiR100-like base in the world: its map, its path follower (on path_planning.py's plans), localisation and battery.
+"""The MiR100-like base in the world: its map, its path follower (on path_planning.py's plans), localisation and battery,
+and its safety scanners' fields (safety_fields.py): slower in the warning field, a protective stop in the protective
+field, and a re-plan around what keeps it stopped.
 
 Everything is SI (m, rad, s, W); the REST and Modbus servers convert to the robot's degrees and
 percent at their interface. step(dt_s) is deterministic: the same calls give the same poses.
@@ -12,12 +14,15 @@ from floorloop.cells.description import MirMapSpec, Obstacle
 from floorloop.sim_bridge.geometry import Pose, advance, wrap_angle
 from floorloop.sim_bridge.mir.errors import OutOfRange
 from floorloop.sim_bridge.mir.path_planning import OccupancyGrid, plan_path
+from floorloop.sim_bridge.mir.safety_fields import PROTECTIVE, SafetyFields
 
 # Position type ids as MiR numbers them (GET /position_types).
 ROBOT_POSITION = 0
 CHARGING_STATION = 20
 CHARGING_STATION_ENTRY = 21
 CONTACT_REACH_M = 0.05  # how far the base may roll on a charger before its contacts separate
+BACKOFF_M = 0.4  # reversed when planning around what holds it twice did not get it going (two bases nose to nose)
+BACKOFF_SPEED_M_S = 0.15
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,7 @@ def default_map() -> MirMap:
 class BaseLimits:
     """MiR100: 890 x 580 mm, 1.5 m/s top speed (it cruises slower under missions)."""
     width_m: float = 0.58
+    length_m: float = 0.89
     cruise_speed_m_s: float = 1.0
     docking_speed_m_s: float = 0.15
     max_angular_rad_s: float = 1.0
@@ -152,6 +158,11 @@ class MirBase:
         self._goal: _Goal | None = None
         self._docked_at: NamedPosition | None = None
         self.hold = False  # paused, e-stopped or in error: the base brakes and keeps its goal
+        self.safety: SafetyFields | None = None  # its scanners' fields (None: no safety system modelled)
+        self.replans = 0  # around obstacles that kept it in a protective stop
+        self.backoffs = 0  # times it backed away from what held it (a re-plan did not get it going)
+        self._backoff_m = 0.0  # still to reverse
+        self._held_replans = 0  # re-plans since it last drove forwards
 
     # --- localisation -------------------------------------------------------------------------
     def estimate(self) -> Pose:
@@ -285,8 +296,57 @@ class MirBase:
             return False
         return goal.heading_rad is None or abs(wrap_angle(goal.heading_rad - here.heading_rad)) < 0.01
 
+    def _safety_cap(self, dt_s: float, want_linear: float, want_angular: float) -> float | None:
+        """The fields' speed cap now (None: free; 0: protective stop), and the re-plan around what keeps
+        the base stopped longer than replan_after_s."""
+        if self.safety is None or not self.safety.spec.enabled:
+            return None
+        cap = self.safety.update(dt_s, self.truth, self.linear_m_s, want_linear, self._goal.speed_m_s, want_angular)
+        spec = self.safety.spec
+        if self.linear_m_s > 0.05:
+            self._held_replans = 0
+        if spec.replan_after_s > 0 and self.safety.held_s >= spec.replan_after_s and self._goal.dock is None:
+            self.safety.held_s = 0.0  # planned around, or tried: the next try after as long again
+            self._held_replans += 1
+            if self._held_replans >= 2 and not self.safety.inside(self.safety.behind(self.truth, BACKOFF_SPEED_M_S)):
+                self._backoff_m, self._held_replans = BACKOFF_M, 0  # re-planning alone did not help: make room
+                self.backoffs += 1
+            else:
+                self._replan_around(self.safety.holding)
+        return cap
+
+    def _backing_off(self, dt_s: float) -> bool:
+        """Reversing BACKOFF_M straight back (while the rear field is clear), then planning around what held it."""
+        if self._backoff_m <= 0.0:
+            return False
+        self._backoff_m -= abs(self.linear_m_s) * dt_s
+        if self._backoff_m <= 0.0 or self.safety.inside(self.safety.behind(self.truth, BACKOFF_SPEED_M_S)):
+            self._backoff_m = 0.0
+            self._replan_around(self.safety.holding)
+            return False
+        return True
+
+    def _replan_around(self, blockers: list[str]) -> bool:
+        """A new path to the goal that keeps off the standing obstacles (their outlines' boxes)."""
+        boxes = []
+        for name in blockers:
+            outline = self.safety.obstacle(name)
+            if outline is not None:
+                x0, x1, y0, y1 = SafetyFields.bounds(outline, self.safety.spec.replan_margin_m)
+                boxes.append(Obstacle(name, x0, x1, y0, y1))
+        grid = OccupancyGrid(self.map.width_m, self.map.height_m, self.map.resolution_m,
+                             list(self.map.obstacles) + self.extra_obstacles + boxes, self.limits.inflation_m)
+        here = self.estimate()
+        waypoints = plan_path(grid, (here.x_m, here.y_m), (self._goal.x_m, self._goal.y_m))
+        if waypoints is None:
+            return False
+        self._goal.waypoints, self._goal.passed = waypoints, (here.x_m, here.y_m)
+        self.replans += 1
+        return True
+
     def step(self, dt_s: float) -> None:
         want_linear, want_angular = 0.0, 0.0
+        braking = False
         if self._goal is not None and not self.hold and self.nav_state == NavState.MOVING:
             if self._path_ahead_blocked():
                 self.nav_state = NavState.BLOCKED
@@ -296,10 +356,22 @@ class MirBase:
                 if dock is not None and dock.type_id == CHARGING_STATION:
                     self._docked_at = dock
                 self._goal = None
+            elif self.safety is not None and self._backing_off(dt_s):
+                want_linear = -BACKOFF_SPEED_M_S
             else:
                 want_linear, want_angular = self._command(dt_s)
+                cap = self._safety_cap(dt_s, want_linear, want_angular)
+                if self.safety is not None and self.safety.state == PROTECTIVE:
+                    want_linear = want_angular = 0.0
+                    braking = True
+                elif cap is not None:  # slower, or (an obstacle ahead) none forwards: it may still turn
+                    braking = self.linear_m_s > cap  # the safety system's speed monitoring: down at once
+                    want_linear = min(want_linear, cap)
+        elif self.safety is not None:
+            self.safety.idle()
         lim = self.limits
-        self.linear_m_s += max(-lim.linear_accel_m_s2 * dt_s, min(lim.linear_accel_m_s2 * dt_s, want_linear - self.linear_m_s))
+        accel = max(lim.linear_accel_m_s2, self.safety.spec.brake_decel_m_s2) if braking else lim.linear_accel_m_s2
+        self.linear_m_s += max(-accel * dt_s, min(accel * dt_s, want_linear - self.linear_m_s))
         self.angular_rad_s += max(-lim.angular_accel_rad_s2 * dt_s, min(lim.angular_accel_rad_s2 * dt_s, want_angular - self.angular_rad_s))
         if self.hold:
             self.linear_m_s = self.angular_rad_s = 0.0  # brakes

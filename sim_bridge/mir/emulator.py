@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from floorloop.cells.description import Obstacle
+from floorloop.cells.human_specs import MirSafety
 from floorloop.sim_bridge.clock import SimClock
 from floorloop.sim_bridge.fieldbus.modbus_tcp_device import ModbusTcpConfig, ModbusTcpDevice
 from floorloop.sim_bridge.geometry import Pose
@@ -21,6 +22,7 @@ from floorloop.sim_bridge.mir.mission_engine import MissionEngine
 from floorloop.sim_bridge.mir.mission_store import MissionStore
 from floorloop.sim_bridge.mir.modbus import MirRegisterMap
 from floorloop.sim_bridge.mir.rest_server import HttpLimits, MirRestServer
+from floorloop.sim_bridge.mir.safety_fields import SafetyFields
 
 _log = logging.getLogger(__name__)
 # errors[] entry for a fault of the emulator's own model (MiR's internal error code list is not public)
@@ -43,6 +45,7 @@ class MirConfig:
     boot_time_s: float = 0.0         # sim seconds the REST API answers 503 after start()
     modbus_wire_offset: int = 1      # documented register number minus this is the wire address
     rest_limits: HttpLimits = field(default_factory=HttpLimits)  # connections and request deadlines
+    safety: MirSafety | None = None  # its safety scanners' fields ([mir_safety]; None: not modelled)
 
 
 class MirEmulator:
@@ -51,6 +54,8 @@ class MirEmulator:
         which catches up at most one real second, so a stalled machine slows the robot instead of jumping it."""
         self.config = config = config or MirConfig()
         self.base = MirBase(config.floor, config.start_pose, config.battery_percent)
+        if config.safety is not None:
+            self.base.safety = SafetyFields(config.safety, self.base.limits.length_m, self.base.limits.width_m)
         self.engine = MissionEngine(MissionStore(config.floor, config.robot_name), self.base)
         self._booting_until_s = math.inf  # uptime it serves from; not before start()
         self.rest = MirRestServer(self.engine, config.host, config.http_port, {config.user: config.password}, self.booting,
@@ -124,7 +129,15 @@ class MirEmulator:
                     "estimate": (here.x_m, here.y_m, here.heading_rad), "localized": self.base.localized,
                     "linear_m_s": self.base.linear_m_s, "angular_rad_s": self.base.angular_rad_s,
                     "mission_queue_id": e.current.id if e.current else None, "errors": [dict(x) for x in e.errors],
-                    "docked_at": self.base.docked_at(), "sim_time_s": e.clock_s}
+                    "docked_at": self.base.docked_at(), "sim_time_s": e.clock_s,
+                    **({"safety": {**self.base.safety.state_dict(), "replans": self.base.replans, "backoffs": self.base.backoffs}}
+                       if self.base.safety is not None else {})}
+
+    def set_field_obstacles(self, obstacles: list) -> None:
+        """What is on the floor for its safety scanners' fields now: [(name, shapely outline in the world)]."""
+        with self.engine.lock:
+            if self.base.safety is not None:
+                self.base.safety.obstacles = obstacles
 
     def set_plug_charging(self, power_w: float) -> None:
         """A charging plug on the base's cable is in a live socket: the battery takes power_w (0: none)."""

@@ -24,6 +24,7 @@ from floorloop.sim_bridge.mir.mission_store import (
     queue_overrides,
     register_value,
 )
+from floorloop.sim_bridge.mir.safety_fields import CLEAR, PROTECTIVE, WARNING
 
 # Robot states (state_id) and their texts as GET /status shows them.
 STATE_TEXTS = {1: "Starting", 2: "ShuttingDown", 3: "Ready", 4: "Pause", 5: "Executing", 6: "Aborted",
@@ -36,6 +37,11 @@ IDLE_TEXT = "Waiting for new missions..."
 CHARGING_UNTIL_NEW_MISSION_TEXT = "Charging... Waiting for new mission..."
 USER_ABORT_TEXT = "Aborted - User Request"
 PAUSED_TEXT = "Mission was stopped.."
+# The safety scanners' fields while a mission drives (the emulator's own texts: the state stays Executing, as
+# the mission does, and the robot drives on by itself once the field is clear; mir/safety_fields.py).
+PROTECTIVE_STOP_TEXT = "Protective stop: an obstacle is in the protective field. Waiting for it to clear..."
+REDUCED_SPEED_TEXT = "(reduced speed: an obstacle is in the warning field)"
+OBSTACLE_AHEAD_TEXT = "(stopped: an obstacle is in the way; planning around it if it stays)"
 
 # errors[].code: AMCL 10201 is MiR's E_LOCALIZATION_FAILED; the others are this emulator's own
 # (MiR's full code list is not public), under the module names real robots use.
@@ -141,6 +147,12 @@ class MissionEngine:
             return self.errors[-1]["description"]
         if self.paused:
             return PAUSED_TEXT
+        safety = self.base.safety if self.current is not None else None
+        fields = safety.state if safety is not None else CLEAR
+        if fields == PROTECTIVE:
+            return PROTECTIVE_STOP_TEXT
+        if fields == WARNING:
+            return f"{self._action_text} {OBSTACLE_AHEAD_TEXT if safety.held else REDUCED_SPEED_TEXT}"
         return self._action_text
 
     def set_state(self, state_id: int) -> None:

@@ -126,6 +126,7 @@ def _station_bodies(bodies: list[StationBody]) -> dict[str, list[Body]]:
     cell_like = type("CellLike", (), {})()  # Scene reads only these fields of a cell
     cell_like.mir, cell_like.ur, cell_like.station_bodies, cell_like.mir_fixtures, cell_like.humans = (
         None, None, tuple(bodies), (), ())
+    cell_like.workpieces = None  # no plug or socket geometry on the chargers (the close-range sets add it)
     scene = Scene(cell_like)
     groups: dict[str, list[Body]] = {}
     for body in scene.static:

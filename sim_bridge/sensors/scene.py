@@ -130,6 +130,8 @@ class Scene:
                 at = top @ floor_matrix(feature.x_m, feature.y_m, 0.0, feature.z_m - feature.height_m / 2)
                 self.static.append(Body(f"{body.station}/{feature.name}", box_faces(
                     at, (feature.length_m, feature.depth_m, feature.height_m), feature.grey)))
+        from floorloop.sim_bridge.sensors import connector_scene  # it builds on this module's Body and Face
+        self.static = connector_scene.with_connectors(self.static, cell, self.station_frames)  # slots, plug
         self.mir_top = floor_matrix(0.0, 0.0, 0.0, self.mount_z_m)  # the MiR's top in the MiR frame
         for fixture in cell.mir_fixtures:
             if fixture.board is not None:

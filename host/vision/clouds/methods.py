@@ -23,9 +23,11 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
+from floorloop.host.geometry import wrap_angle
 from floorloop.host.vision.clouds.hypotheses import FloorPose, coarse_poses, footprint, plausible
 from floorloop.host.vision.clouds.models import StationModel
 from floorloop.host.vision.clouds.preprocess import to_cloud
+from floorloop.host.vision.clouds import rays as ray_check
 
 reg = o3d.pipelines.registration
 o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # RANSAC warns on every sparse cluster
@@ -115,13 +117,82 @@ def decide(results: list[tuple[Identification, StationModel]], points: np.ndarra
         r[1].sdf(r[0].pose.to_model(points).astype(np.float32))))))[0]
 
 
+SCREEN_KEEP = (8, 4, 2)  # hypotheses refined on the rays at each step size (rays.REFINE_STEPS)
+SCREEN_RAYS = (300, 600, 1600)  # ... on this many rays
+
+
+def verify(candidates: list[tuple[StationModel, FloorPose]], rays: ray_check.Rays, method: str) -> Identification | None:
+    """The class and pose the camera's rays fit best (rays.py): every candidate and its half turn (for a
+    model that is not symmetric), screened by the ray cost, the best few refined coarsely, the best of
+    those finely. Confidence: the share of the cluster's rays the model explains times the share of the
+    rays it predicts to hit it that were measured there."""
+    if not candidates or len(rays) == 0 or not rays.in_cluster.any():
+        return None
+    first_model, first_pose = candidates[0]
+    rays.noise_per_m2 = ray_check.estimate_noise(first_model, first_pose, rays)
+    everything = []
+    for model, pose in candidates:
+        everything.append((model, pose))
+        if not model.symmetric:
+            everything.append((model, ray_check.turned(model, pose, math.pi)))
+    screened = []  # every hypothesis' cost with the coarsest step's sigma: a coarse pose is that far off
+    coarse_rays = rays.first(SCREEN_RAYS[0])
+    for model in {id(m): m for m, _ in everything}.values():
+        poses = [p for m, p in everything if m is model]
+        screened += [(float(c), model, p) for c, p in zip(ray_check.costs(
+            model, poses, coarse_rays, ray_check.REFINE_STEPS[0][0]), poses)]
+    # Coarse to fine, fewer hypotheses at each step size (every one at the coarsest, on a subsample). After
+    # the coarsest, the best one's alternatives join: its half turn and every other model in its place
+    # along each of its 4 directions (the cutter's 0.9 m for the printer's 0.8 m, a face seen alone).
+    models = list({id(m): m for m, _ in everything}.values())
+    for level, (keep, count, steps) in enumerate(zip(SCREEN_KEEP, SCREEN_RAYS, (
+            ray_check.REFINE_STEPS[:1], ray_check.REFINE_STEPS[1:2], ray_check.REFINE_STEPS[2:]))):
+        if level < len(SCREEN_KEEP) - 1:  # the last level's order is set below
+            screened.sort(key=lambda t: t[0])
+        subset = rays.first(count)
+        screened = [(cost, model, pose) for model, pose, cost in
+                    ((model, *ray_check.refine(model, pose, subset, steps)) for _, model, pose in screened[:keep])]
+        if level < len(SCREEN_KEEP) - 1:  # after the last coarse level: the best one's half turn once more
+            _, best_model, best_pose = min(screened, key=lambda t: t[0])
+            screened += [(cost, model, pose) for model, pose, cost in
+                         ((model, *ray_check.refine(model, pose, subset, steps))
+                          for model, pose in _alternatives(best_model, best_pose, models if level == 0 else []))]
+            if level == len(SCREEN_KEEP) - 2:  # the half turn goes on to the finest level whatever it costs here
+                screened.sort(key=lambda t: t[0])
+                flipped = [t for t in screened[1:] if t[1] is best_model and abs(
+                    wrap_angle(t[2].yaw_rad - best_pose.yaw_rad - math.pi)) < 0.2]
+                screened = [screened[0], *flipped[:1], *[t for t in screened[1:] if t not in flipped[:1]]]
+    _, model, pose = min(screened, key=lambda t: t[0])
+    _, explained, support = ray_check.quality(model, pose, rays)
+    return Identification(model.name, pose, explained * support, method)
+
+
+def _alternatives(best: StationModel, pose: FloorPose, models: list[StationModel]):
+    """The best hypothesis' half turn, and each other model with its bounding box where the best one's is,
+    along each of the 4 directions."""
+    if not best.symmetric:
+        yield best, ray_check.turned(best, pose, math.pi)
+    lo, hi = best.bounds
+    centre = pose.matrix() @ np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0, 1.0])
+    for model in models:
+        if model is best:
+            continue
+        m_lo, m_hi = model.bounds
+        for k in range(4):
+            yaw = pose.yaw_rad + k * math.pi / 2
+            c, s = math.cos(yaw), math.sin(yaw)
+            cx, cy = (m_lo[0] + m_hi[0]) / 2, (m_lo[1] + m_hi[1]) / 2
+            yield model, FloorPose(float(centre[0] - (c * cx - s * cy)), float(centre[1] - (s * cx + c * cy)), yaw)
+
+
 class PointCounts:
     name = "point counts"
 
     def __init__(self, subsample: int = 300, grid: int = 5, keep: int = 2):
         self.subsample, self.grid, self.keep = subsample, grid, keep  # keep: coarse poses refined
 
-    def identify(self, points: np.ndarray, models: dict[str, StationModel], viewpoint=(0, 0, 0)) -> Identification | None:
+    def identify(self, points: np.ndarray, models: dict[str, StationModel], viewpoint=(0, 0, 0),
+                 rays: ray_check.Rays | None = None) -> Identification | None:
         distance = _range(points, viewpoint)
         band = band_m(distance)
         sample = _subsample(points, self.subsample)
@@ -142,7 +213,16 @@ class PointCounts:
             score = soft_count(model, pose, points, band) * coverage(model, pose, tree, viewpoint,
                                                                       coverage_radius_m(band, distance))
             results.append((Identification(model.name, pose, score, self.name), model))
-        return decide(results, points)
+        if rays is None:
+            return decide(results, points)
+        # The refined fits, best first, and each model's best coarse pose along each axis direction (the
+        # 90-degree choice a single seen face leaves open).
+        candidates = [(m, r.pose) for r, m in sorted(results, key=lambda t: -t[0].confidence)]
+        best_axis = {}  # each model's best coarse pose along each of the footprint's 4 directions
+        for _, model, pose in ranked:
+            best_axis.setdefault((model.name, round((pose.yaw_rad - print_.angle_rad) / (math.pi / 2)) % 4),
+                                 (model, pose))
+        return verify(candidates + list(best_axis.values()), rays, self.name)
 
     def _refine(self, model: StationModel, pose: FloorPose, points: np.ndarray, band: float) -> FloorPose:
         px0, py0, pz = (points[:, k].astype(np.float32) for k in range(3))
@@ -212,7 +292,8 @@ class _Registration:
 class Icp(_Registration):
     name = "ICP"
 
-    def identify(self, points: np.ndarray, models: dict[str, StationModel], viewpoint=(0, 0, 0)) -> Identification | None:
+    def identify(self, points: np.ndarray, models: dict[str, StationModel], viewpoint=(0, 0, 0),
+                 rays: ray_check.Rays | None = None) -> Identification | None:
         distance = _range(points, viewpoint)
         band = band_m(distance)
         source, tree = to_cloud(points), cKDTree(points)
@@ -225,7 +306,7 @@ class Icp(_Registration):
                 pose, fitness = self.refine(model, source, start, band)
                 score = fitness * coverage(model, pose, tree, viewpoint, coverage_radius_m(band, distance))
                 results.append((Identification(model.name, pose, score, self.name), model))
-        return decide(results, points)
+        return _finish(results, points, rays, self.name)
 
 
 class GlobalRegistration(_Registration):
@@ -239,7 +320,8 @@ class GlobalRegistration(_Registration):
     def _features(self, cloud: o3d.geometry.PointCloud):
         return reg.compute_fpfh_feature(cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * self.voxel_m, max_nn=100))
 
-    def identify(self, points: np.ndarray, models: dict[str, StationModel], viewpoint=(0, 0, 0)) -> Identification | None:
+    def identify(self, points: np.ndarray, models: dict[str, StationModel], viewpoint=(0, 0, 0),
+                 rays: ray_check.Rays | None = None) -> Identification | None:
         distance = _range(points, viewpoint)
         band = band_m(distance)
         source, tree = to_cloud(points), cKDTree(points)
@@ -265,7 +347,14 @@ class GlobalRegistration(_Registration):
             pose, fitness = self.refine(model, source, FloorPose.from_matrix(result.transformation), band)
             score = fitness * coverage(model, pose, tree, viewpoint, coverage_radius_m(band, distance))
             results.append((Identification(model.name, pose, score, self.name), model))
+        return _finish(results, points, rays, self.name)
+
+
+def _finish(results, points, rays, method: str) -> Identification | None:
+    """Without rays, the method's own choice (decide); with them, its fits, best first, checked on the rays."""
+    if rays is None:
         return decide(results, points)
+    return verify([(m, r.pose) for r, m in sorted(results, key=lambda t: -t[0].confidence)], rays, method)
 
 
 METHODS = {"counts": PointCounts, "icp": Icp, "fpfh": GlobalRegistration}

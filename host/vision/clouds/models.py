@@ -32,6 +32,7 @@ class UnknownClass(KeyError):
 class Box:
     centre: tuple[float, float, float]  # model frame
     size: tuple[float, float, float]  # x, y, z extents
+    grey: float = 0.5  # albedo (the cell file's grey): how bright a ToF return it gives (rays.py)
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,13 +115,14 @@ def station_models(cell: CellDescription, names=None) -> dict[str, StationModel]
 
 def model_from_body(body) -> StationModel:
     """A StationModel from a sensor_specs.StationBody."""
-    boxes = [Box((0.0, 0.0, body.height_m / 2), (body.length_m, body.depth_m, body.height_m))]
+    boxes = [Box((0.0, 0.0, body.height_m / 2), (body.length_m, body.depth_m, body.height_m), body.grey)]
     for f in body.features:
         # Sunk FEATURE_ROOT_M into the body below it, so the union's distance is negative (inside) where a
         # feature stands on the top, not 0 as for two boxes that only touch.
         bottom = body.height_m + f.z_m - f.height_m / 2
         root = FEATURE_ROOT_M if abs(bottom - body.height_m) < 1e-3 else 0.0
-        boxes.append(Box((f.x_m, f.y_m, body.height_m + f.z_m - root / 2), (f.length_m, f.depth_m, f.height_m + root)))
+        boxes.append(Box((f.x_m, f.y_m, body.height_m + f.z_m - root / 2), (f.length_m, f.depth_m, f.height_m + root),
+                         f.grey))
     return StationModel(body.station, tuple(boxes), _symmetric(boxes))
 
 

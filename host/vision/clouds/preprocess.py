@@ -49,6 +49,11 @@ def _units(array: np.ndarray) -> np.ndarray:
     return array
 
 
+def valid_mask(points: np.ndarray) -> np.ndarray:
+    """Mask of the points that are a return (finite, not the (0, 0, 0) of an invalid pixel)."""
+    return _valid(points)
+
+
 def _valid(points: np.ndarray) -> np.ndarray:
     """Finite and not the (0, 0, 0) of an invalid pixel (per component: reductions over an axis of 3 are slow)."""
     x, y, z = points[..., 0], points[..., 1], points[..., 2]
@@ -86,6 +91,9 @@ class PipelineSettings:
     wall_min_length_m: float = 1.8  # a vertical plane longer and taller than any station or person is a wall
     wall_min_height_m: float = 1.2
     max_walls: int = 2
+    wall_min_run_m: float = 1.2  # a wall plane has a stretch this long without gaps (people side by side do not)
+    min_amplitude: float = 0.03  # the camera's weakest return (cells/sensor_specs.py TofCameraSpec): pixels with
+    # none where a hypothesis puts a bright surface speak against it (rays.py)
     cluster_eps_m: float = 0.08
     cluster_min_points: int = 12
     outlier_neighbours: int = 8  # statistical outlier removal (Open3D) after down-sampling
@@ -114,6 +122,12 @@ def remove_floor(points: np.ndarray, settings: PipelineSettings, seed: int = 0) 
 
 def remove_walls(points: np.ndarray, settings: PipelineSettings, seed: int = 0) -> np.ndarray:
     """Points off the vertical planes that are longer and taller than anything the cell detects."""
+    return find_walls(points, settings, seed)[0]
+
+
+def find_walls(points: np.ndarray, settings: PipelineSettings, seed: int = 0) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(the points off the walls, the walls' planes (a, b, c, d) with a unit normal)."""
+    planes = []
     o3d.utility.random.seed(seed)
     for _ in range(settings.max_walls):
         if len(points) < 200:
@@ -127,11 +141,30 @@ def remove_walls(points: np.ndarray, settings: PipelineSettings, seed: int = 0) 
         length = np.ptp(on @ along)
         if length < settings.wall_min_length_m or np.ptp(on[:, 2]) < settings.wall_min_height_m:
             break
-        # The plane's inliers minus those that belong to something standing against the wall.
+        # A wall has a stretch without gaps wider than people: people side by side (boxes' faces in the
+        # emulator) can be one plane as long as a wall, with gaps between them.
+        if not _wide_runs(on @ along, settings.wall_min_run_m).any():
+            break
         keep = np.ones(len(points), bool)
         keep[inliers] = False
         points = points[keep]
-    return points
+        planes.append(np.append(normal, plane[3] / np.linalg.norm(plane[:3])))
+    return points, planes
+
+
+def _wide_runs(along: np.ndarray, min_run_m: float, bin_m: float = 0.05, gap_bins: int = 3) -> np.ndarray:
+    """Mask of the values in runs (no gap of gap_bins empty bins) at least min_run_m long."""
+    bins = np.floor((along - along.min()) / bin_m).astype(np.int64)
+    filled = np.zeros(bins.max() + 1, bool)
+    filled[bins] = True
+    # A run's label: how many gaps of gap_bins empty bins came before it.
+    empty_run = np.convolve(~filled, np.ones(gap_bins, int), "same") >= gap_bins
+    label = np.cumsum(np.diff(np.concatenate([[0], empty_run.astype(np.int8)])) == 1)
+    lengths = np.zeros(label.max() + 1)
+    for run in np.unique(label[filled]):
+        members = np.flatnonzero(filled & (label == run))
+        lengths[run] = (members[-1] - members[0] + 1) * bin_m
+    return lengths[label[bins]] >= min_run_m
 
 
 def clusters(points: np.ndarray, settings: PipelineSettings) -> list[np.ndarray]:
@@ -153,13 +186,20 @@ def clusters(points: np.ndarray, settings: PipelineSettings) -> list[np.ndarray]
 
 def prepare(points, settings: PipelineSettings = PipelineSettings(), viewpoint=None) -> tuple[np.ndarray, list[np.ndarray]]:
     """(the down-sampled cloud without floor and walls, its clusters)."""
+    return prepare_with_valid(points, settings, viewpoint)[1:3]
+
+
+def prepare_with_valid(points, settings: PipelineSettings = PipelineSettings(), viewpoint=None):
+    """(the valid points at full resolution, the down-sampled cloud without floor and walls, its clusters,
+    the walls' planes)."""
     organised = np.ndim(points) == 3  # its flying pixels are gone already (check_points)
     points = check_points(points, viewpoint)
     if len(points) == 0:
-        return points, []
+        return points, points, [], []
+    valid = points
     cloud = to_cloud(points).voxel_down_sample(settings.voxel_m)
     if not organised and len(cloud.points) > settings.outlier_neighbours:
         cloud, _ = cloud.remove_statistical_outlier(settings.outlier_neighbours, settings.outlier_std_ratio)
     down = np.asarray(cloud.points)
-    objects = remove_walls(remove_floor(down, settings), settings)
-    return objects, clusters(objects, settings)
+    objects, walls = find_walls(remove_floor(down, settings), settings)
+    return valid, objects, clusters(objects, settings), walls
