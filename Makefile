@@ -151,6 +151,8 @@ scenarios: build
 	mkdir -p scenarios-output/manipulator; \
 	$(PY) -m floorloop.tools.cli cell name-tags --sim --sheets 10 --faults --out scenarios-output/manipulator || status=1; \
 	$(PY) -m floorloop.tools.cli cell charge --sim --trials 100 --out scenarios-output/manipulator || status=1; \
+	$(PY) -m floorloop.tools.cli cell name-tags cells/workshop_b.toml --sim --sheets 2 --out scenarios-output/workshop_b || status=1; \
+	$(PY) -m floorloop.tools.cli cell charge cells/workshop_b.toml --sim --trials 20 --out scenarios-output/workshop_b || status=1; \
 	FLOORLOOP_CLOUD_STATIONS=300 FLOORLOOP_CLOUD_HUMANS=300 $(PY) -m pytest -q -p no:cacheprovider tests/test_cloud_detection.py || status=1; \
 	$(PY) -m floorloop.tools.cloud_eval --stations 1000 --humans 300 || status=1; \
 	FLOORLOOP_CONNECTOR_SETS=300 $(PY) -m pytest -q -s -p no:cacheprovider tests/test_socket_fusion.py || status=1; \

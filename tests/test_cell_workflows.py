@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from floorloop.cells.description import DEFAULT_CELL, load_cell
+from floorloop.host.manipulation.cell_frames import working_pose
 from floorloop.host.manipulation.charging import Charging, ChargingOptions
 from floorloop.host.manipulation.detection import DepthCamera
 from floorloop.host.manipulation.localise import WristCamera, locate_by_board
@@ -156,3 +157,23 @@ def test_a_real_cell_without_the_mirs_password_is_refused(tmp_path, capsys, monk
     assert "no MiR user and password" in capsys.readouterr().err
     assert cell_workflows.main(["name-tags", str(DEFAULT_CELL), "--faults", "--out", str(tmp_path)]) == 2
     assert "needs --sim" in capsys.readouterr().err
+
+
+def test_the_second_workshop_moves_each_station_with_its_working_position_and_map_box():
+    """cells/workshop_b.toml (make scenarios runs both workflows on it): the printer and the charger stand
+    elsewhere than in the default cell, and each one's working pose, map obstacle and expected place for
+    the scanners moved with its body, so the workflows meet the same geometry at another place."""
+    default, other = load_cell(DEFAULT_CELL), load_cell(DEFAULT_CELL.parent / "workshop_b.toml")
+    for station in ("printer", "charger"):
+        body = {c.name: next(b for b in c.station_bodies if b.station == station) for c in (default, other)}
+        shift = (body[other.name].x_m - body[default.name].x_m, body[other.name].y_m - body[default.name].y_m)
+        assert math.hypot(*shift) >= 2.9
+        before, after = working_pose(default, station), working_pose(other, station)
+        assert after == pytest.approx((before[0] + shift[0], before[1] + shift[1], before[2]), abs=1e-9)
+        for cell, (dx, dy) in ((default, (0.0, 0.0)), (other, shift)):
+            machine = next((m for m in cell.laser.machines if m.name == station), None)
+            if machine is not None:
+                assert (machine.x_m, machine.y_m) == pytest.approx((body[default.name].x_m + dx, body[default.name].y_m + dy))
+    boxes = {c.name: {o.name: o for o in c.mir.map.obstacles} for c in (default, other)}
+    assert boxes[other.name]["printer"].x_min_m == pytest.approx(boxes[default.name]["printer"].x_min_m - 3.0)
+    assert other.mir.start != default.mir.start

@@ -9,16 +9,20 @@ each driven robot comes back.
 
 - "barrier": the fleet's barrier-certificate safety filter (collision_avoidance.SafetyFilter), wrapped as
   it is: it changes the wanted twists as little as it must; robots it does not drive count as standing.
-- "dwa": the dynamic window approach: the twists reachable within one control period under the
-  acceleration limits are sampled; each is rolled out over a horizon against the other robots moved at
-  their velocities; twists that come closer than the collision distance plus a margin within the horizon
-  are out; the best of the rest by progress to the goal, clearance and
-  speed is taken; with none left (a robot coming on that braking would not escape), the twist that stays
-  clear longest.
+- "dwa": the dynamic window approach: target twists over the whole range (reverse limit to top speed,
+  every turn rate) are each reached from the present twist at the acceleration limits and rolled out over a
+  horizon against the other robots. A robot that moves on its own is predicted at its velocity and grown
+  by its reach (reach_radius_m: how far its speed, acceleration and turn limits can take it from that
+  prediction, growing with look-ahead up to reach_window_s); a twist whose rollout comes within the
+  collision distance plus a margin of that is out; the best of the rest by progress to the goal,
+  clearance and speed is taken; with none left, the twist whose worst moment keeps the most room (braking,
+  or turning off the line, whichever that is). The twist commanded is the first period's step towards it.
 - "dwa_passing": DWA steered, while an opponent is ahead and closing, through the passing point at
-  (l/2, r) from it: half way along the line between the two robots (l their distance) and r to the right
-  of it; past the opponent, to the goal again. Against an opponent that does not yield it gives way to the
-  right; if the way is shut it brakes, as plain DWA does.
+  (l/2, r) from it: half way along the line between the two robots (l their distance) and r to its right,
+  unless the opponent is heading there (the left then leaves more room where it will be); once within
+  reach of the opponent the side taken is kept (going over would cross in front of it). Past the
+  opponent, to the goal again. Against an opponent that does not yield it gives way; if the way is shut
+  it brakes or turns away, as plain DWA does.
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 taken by moving the arm, the camera about 79.6 cm above the floor (the reference's), from the emulator's
 ToF renderer and scene (connector_scene.py cuts the slots and adds the plug).
 
-A set: the MiR parked at the charger's working position (parking noise), the arm's camera over the
+A set: the MiR parked 20 cm from the charger's long side on the socket's side (parking noise), the arm's camera over the
 socket (then over the plug) from `views` poses 0-6 cm off the vertical above it, looking at it. What
 the host gets per view is what a real cell gives it: the depth frame (millimetres on the wire), the TCP
 pose the arm reports (the true one with a UR's error: UR_TRANSLATION_M / UR_ROTATION_RAD per view), and
@@ -22,7 +22,7 @@ from floorloop.cells.description import CellDescription
 from floorloop.cells.sensor_specs import floor_matrix, transform
 from floorloop.protocol.depth_frames import DepthFrame
 from floorloop.sim_bridge.sensors import connector_scene
-from floorloop.sim_bridge.sensors.scene import Scene
+from floorloop.sim_bridge.sensors.scene import MIR_BODY_M, Scene
 from floorloop.sim_bridge.sensors.tof_camera import TofRenderer
 
 CAMERA_HEIGHT_M = 0.796  # the reference's camera height for the socket and plug
@@ -32,6 +32,7 @@ DETECTION_M, DETECTION_RAD = 0.005, math.radians(0.5)  # the station's pose from
 UR_TRANSLATION_M, UR_ROTATION_RAD = 0.0001, math.radians(0.01)  # reported vs true TCP pose, 1 sigma per view
 HAND_EYE_M, HAND_EYE_RAD = 0.0001, math.radians(0.01)  # calibration residual, 1 sigma per set
 OFFSET_M = 0.06
+PARK_GAP_M = 0.2
 
 
 @dataclass
@@ -80,10 +81,11 @@ class ConnectorSets:
         self.tof = TofRenderer(cell.tof_camera, seed)
         self.plug = cell.workpieces.plug
         self.mount = cell.tof_camera.mount.matrix()
-        station = next(s for s in cell.stations if s.name == self.body.station)
-        position = next(p for p in cell.mir.map.positions if p.name == self.body.working_position)
-        self.parked = floor_matrix(position.x_m, position.y_m, position.heading_rad)
-        self.station = station
+        # Parked along the charger's long side, 20 cm off it (issue 16's charging procedure), on the socket's
+        # side; the map's "Charger" position is the docking one, where the MiR's body covers the socket.
+        side = -1.0 if self.plug.socket.y_m <= 0 else 1.0
+        off = self.body.depth_m / 2 + PARK_GAP_M + MIR_BODY_M[1] / 2
+        self.parked = floor_matrix(self.body.x_m, self.body.y_m, self.body.yaw_rad) @ floor_matrix(0.0, side * off, 0.0)
         m = cell.ur.mount
         self.arm_in_mir = floor_matrix(m.x_m, m.y_m, m.yaw_rad, m.z_m)
 

@@ -10,9 +10,10 @@ pose x, y, yaw of the footprint's centre, as [[station_body]] gives it), or a "h
 cluster of a person's size that no station explains). Nothing found is an empty list; a cloud that
 cannot be used (wrong shape, millimetres) raises preprocess.CloudError naming why.
 
-Detector(method=...) picks the identification method (methods.py; the default, point counts, keeps up
-with the camera's 24 clouds/s on one core: make bench). Humans are tracked over frames by
-humans.HumanTracker.
+Detector(method=...) picks the identification method (methods.py; the default is point counts: make
+bench measures it against the camera's 24 clouds/s on one core). Every method's fits are checked on the
+camera's rays (rays.py; an organised (H, W, 3) cloud also gives its pixels without a return). Humans
+are tracked over frames by humans.HumanTracker.
 """
 from __future__ import annotations
 

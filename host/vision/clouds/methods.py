@@ -13,6 +13,11 @@
 The confidence of each is its own score in [0, 1] (the share of the cluster's points on the model's
 surfaces: the soft count, or ICP's fitness) times the share of the model's camera-facing surface that
 has cluster points (coverage: what tells a station from a bigger one that contains its points).
+
+Given the camera's rays (the detector passes them), every method ends the same way (verify): its fits,
+their half turns and the other models in their place are checked and refined against the rays
+(rays.py: the ToF's range along each pixel's ray, returns and no-returns), the class, axis and half turn
+the rays fit best win, and the confidence is the rays' (explained x supported).
 """
 from __future__ import annotations
 
@@ -24,10 +29,10 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from floorloop.host.geometry import wrap_angle
+from floorloop.host.vision.clouds import rays as ray_check
 from floorloop.host.vision.clouds.hypotheses import FloorPose, coarse_poses, footprint, plausible
 from floorloop.host.vision.clouds.models import StationModel
 from floorloop.host.vision.clouds.preprocess import to_cloud
-from floorloop.host.vision.clouds import rays as ray_check
 
 reg = o3d.pipelines.registration
 o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # RANSAC warns on every sparse cluster
@@ -154,9 +159,16 @@ def verify(candidates: list[tuple[StationModel, FloorPose]], rays: ray_check.Ray
                     ((model, *ray_check.refine(model, pose, subset, steps)) for _, model, pose in screened[:keep])]
         if level < len(SCREEN_KEEP) - 1:  # after the last coarse level: the best one's half turn once more
             _, best_model, best_pose = min(screened, key=lambda t: t[0])
+            if level == 0:  # the alternatives screened at this level's sigma, the best few refined
+                options = list(_alternatives(best_model, best_pose, models))
+                values = np.concatenate([ray_check.costs(m, [p for mm, p in options if mm is m], subset, steps[0][0])
+                                         for m in models])
+                ordered = [o for m in models for o in options if o[0] is m]
+                chosen = [ordered[k] for k in np.argsort(values)[:ALTERNATIVES_KEPT]]
+            else:
+                chosen = [(best_model, ray_check.turned(best_model, best_pose, math.pi))] if not best_model.symmetric else []
             screened += [(cost, model, pose) for model, pose, cost in
-                         ((model, *ray_check.refine(model, pose, subset, steps))
-                          for model, pose in _alternatives(best_model, best_pose, models if level == 0 else []))]
+                         ((model, *ray_check.refine(model, pose, subset, steps)) for model, pose in chosen)]
             if level == len(SCREEN_KEEP) - 2:  # the half turn goes on to the finest level whatever it costs here
                 screened.sort(key=lambda t: t[0])
                 flipped = [t for t in screened[1:] if t[1] is best_model and abs(
@@ -167,22 +179,29 @@ def verify(candidates: list[tuple[StationModel, FloorPose]], rays: ray_check.Ray
     return Identification(model.name, pose, explained * support, method)
 
 
+ALTERNATIVE_SHIFT_M = 0.15  # a model turned by 90 degrees fits a face seen alone with its centre this far off
+ALTERNATIVES_KEPT = 4
+
+
 def _alternatives(best: StationModel, pose: FloorPose, models: list[StationModel]):
-    """The best hypothesis' half turn, and each other model with its bounding box where the best one's is,
-    along each of the 4 directions."""
-    if not best.symmetric:
-        yield best, ray_check.turned(best, pose, math.pi)
+    """Every model (the best one too) with its bounding box where the best one's is, along each of the 4
+    directions (the half turn of the best included), and slid by ALTERNATIVE_SHIFT_M along either axis."""
     lo, hi = best.bounds
+    c0, s0 = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
     centre = pose.matrix() @ np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0, 1.0])
+    shifts = [(0.0, 0.0)] + [(a * ALTERNATIVE_SHIFT_M, b * ALTERNATIVE_SHIFT_M)
+                             for a, b in ((1, 0), (-1, 0), (0, 1), (0, -1))]
     for model in models:
-        if model is best:
-            continue
         m_lo, m_hi = model.bounds
+        cx, cy = (m_lo[0] + m_hi[0]) / 2, (m_lo[1] + m_hi[1]) / 2
         for k in range(4):
+            if model is best and k == 0:
+                continue
             yaw = pose.yaw_rad + k * math.pi / 2
             c, s = math.cos(yaw), math.sin(yaw)
-            cx, cy = (m_lo[0] + m_hi[0]) / 2, (m_lo[1] + m_hi[1]) / 2
-            yield model, FloorPose(float(centre[0] - (c * cx - s * cy)), float(centre[1] - (s * cx + c * cy)), yaw)
+            for a, b in (shifts if k % 2 else shifts[:1]):
+                x, y = centre[0] + c0 * a - s0 * b, centre[1] + s0 * a + c0 * b
+                yield model, FloorPose(float(x - (c * cx - s * cy)), float(y - (s * cx + c * cy)), yaw)
 
 
 class PointCounts:

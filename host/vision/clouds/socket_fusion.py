@@ -37,10 +37,13 @@ VOXEL_M = 0.001
 RASTER_M = 0.0005
 ROI_HALF_M = 0.05  # around the nominal centre: the station's pose error after its detection is ~1 cm
 PLANE_BAND_M = 0.004  # the face's search band around its nominal height
+RANSAC_ITERATIONS = 1000
 PLANE_DISTANCE_M = 0.003  # RANSAC inlier distance (the ToF's noise at 0.5 m is ~1.5 mm)
+FACE_BAND_M = 0.005  # face evidence: within this of the plane (~2.5 sigma of the noise at high ambient)
 EMPTY_RADIUS_M = 0.0012  # a raster cell this far from every face point is a hole (the fused points' spacing)
 TIP_BAND_M = 0.002
 YAW_SEARCH_RAD = math.radians(4.0)
+SEARCH_M = 0.015  # the connector's centre within this of the nominal (3 sigma of the station's detection)
 YAW_STEP_RAD = math.radians(0.5)
 MIN_POINTS = 50
 MIN_AREA_SHARE = 0.25  # of a slot's (pin's) square: the evidence a slot (pin) needs
@@ -100,9 +103,11 @@ def fuse(clouds: list[np.ndarray], nominal: np.ndarray, half_m: float = ROI_HALF
 def fit_socket(clouds: list[np.ndarray], connector: ConnectorSpec, nominal: np.ndarray) -> ConnectorFit:
     """Slot holes from the views' base-frame clouds; nominal: the socket's mouth frame expected (base)."""
     local = fuse(clouds, nominal)
-    plane, face = _face(local, 0.0)
+    plane, inliers = _face(local, 0.0)
+    heights = local @ plane[:3, 2] - plane[:3, 2] @ plane[:3, 3]
+    face = local[np.abs(heights) < FACE_BAND_M]  # the slots' bottoms are 20 mm down, the station's top 10 mm
     half = connector.slot_width_m / 2
-    return _fit(local, plane, face, connector, nominal, half, empty=True, height=0.0)
+    return _fit(local, plane, face, connector, nominal, half, empty=True, height=0.0, outline_points=inliers)
 
 
 def fit_plug(clouds: list[np.ndarray], connector: ConnectorSpec, nominal: np.ndarray) -> ConnectorFit:
@@ -125,10 +130,20 @@ def _face(local: np.ndarray, z_m: float) -> tuple[np.ndarray, np.ndarray]:
         raise FusionError(f"no face plane: {len(band)} points near the face's height")
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(band))
     o3d.utility.random.seed(0)  # the same fit for the same points
-    (a, b, c, d), inliers = cloud.segment_plane(PLANE_DISTANCE_M, 3, 200)
+    (a, b, c, d), _ = cloud.segment_plane(PLANE_DISTANCE_M, 3, RANSAC_ITERATIONS)
     normal = np.array([a, b, c])
-    scale = np.linalg.norm(normal)
-    normal, d = (normal / scale, d / scale) if c > 0 else (-normal / scale, -d / scale)
+    normal, d = normal / np.linalg.norm(normal), d / np.linalg.norm(normal)
+    for shrink in (1.0, 0.7, 0.5):  # least squares on the inliers (RANSAC's three points leave a tilt of a
+        # degree), ever tighter: the housing's sides seen obliquely reach into the band and tilt it
+        inliers = np.abs(band @ normal + d) < PLANE_DISTANCE_M * shrink
+        if inliers.sum() < MIN_POINTS:
+            raise FusionError(f"no face plane: {int(inliers.sum())} points on it")
+        centroid = band[inliers].mean(axis=0)
+        normal = np.linalg.svd(band[inliers] - centroid, full_matrices=False)[2][2]
+        d = -float(normal @ centroid)
+    if normal[2] < 0:
+        normal, d = -normal, -d
+    inliers = np.abs(band @ normal + d) < PLANE_DISTANCE_M
     x = np.array([1.0, 0.0, 0.0]) - normal[0] * normal
     x /= np.linalg.norm(x)
     frame = np.eye(4)
@@ -137,7 +152,8 @@ def _face(local: np.ndarray, z_m: float) -> tuple[np.ndarray, np.ndarray]:
     return frame, band[inliers]
 
 
-def _fit(local, plane, evidence, connector: ConnectorSpec, nominal, half_m, empty: bool, height: float) -> ConnectorFit:
+def _fit(local, plane, evidence, connector: ConnectorSpec, nominal, half_m, empty: bool, height: float,
+         outline_points: np.ndarray | None = None) -> ConnectorFit:
     to_plane = np.linalg.inv(plane)
     xy = (evidence @ to_plane[:3, :3].T + to_plane[:3, 3])[:, :2]
     offsets = np.array(connector.offsets_m())
@@ -150,13 +166,19 @@ def _fit(local, plane, evidence, connector: ConnectorSpec, nominal, half_m, empt
     distance = ndimage.distance_transform_edt(~occupied) * RASTER_M
     near = distance <= EMPTY_RADIUS_M  # face (or tip) material, its sample gaps closed
     signal = (~near if empty else near).astype(np.float32)
-    if empty:  # only empty cells surrounded by face count: outside the housing is empty too
-        signal *= ndimage.binary_dilation(near, iterations=int(4 * half_m / RASTER_M)) & \
-            ndimage.binary_fill_holes(near)
+    looks = half_m
+    if empty:  # within the face's outline: empty +1, face -1 (a slot shifted onto the face loses); outside 0
+        outline = _outline(outline_points @ to_plane[:3, :3].T + to_plane[:3, 3], reach, size)
+        signal = np.where(near, -1.0, 1.0).astype(np.float32) * outline
+        looks = half_m - EMPTY_RADIUS_M  # a slot looks smaller by the face points' reach
     best = None
     for yaw in np.arange(-YAW_SEARCH_RAD, YAW_SEARCH_RAD + 1e-9, YAW_STEP_RAD):
-        template = _template(offsets, half_m, yaw)
+        template = _template(offsets, looks, yaw)
         score = cv2.matchTemplate(signal, template, cv2.TM_CCORR)
+        centres = (np.arange(score.shape[0]) + template.shape[0] / 2) * RASTER_M - reach
+        outside = np.abs(centres) > SEARCH_M  # the prior: the nominal pose's error
+        score[outside, :] = -np.inf
+        score[:, outside] = -np.inf
         _, value, _, at = cv2.minMaxLoc(score)
         if best is None or value > best[0]:
             best = (value, yaw, at, template.shape)
@@ -193,6 +215,25 @@ def _fit(local, plane, evidence, connector: ConnectorSpec, nominal, half_m, empt
         return np.column_stack([p2, np.full(len(p2), height), np.ones(len(p2))]) @ to_base.T
 
     return ConnectorFit(lift(fitted)[:, :3], to_base @ in_plane, lift(found)[:, :3], len(local))
+
+
+def _outline(points_in_plane: np.ndarray, reach: float, size: int) -> np.ndarray:
+    """The face's outline on the raster: the largest connected patch of the plane's inliers, its holes
+    (the slots) filled, its hull taken (a slot at the face's edge may leave a gap in its rim)."""
+    cells = np.floor((points_in_plane[:, :2] + reach) / RASTER_M).astype(int)
+    cells = cells[np.all((cells >= 0) & (cells < size), axis=1)]
+    occupied = np.zeros((size, size), bool)
+    occupied[cells[:, 1], cells[:, 0]] = True
+    near = ndimage.distance_transform_edt(~occupied) * RASTER_M <= 2 * EMPTY_RADIUS_M
+    labels, count = ndimage.label(near)
+    if not count:
+        return near.astype(np.float32)
+    largest = labels == 1 + int(np.argmax(ndimage.sum(near, labels, range(1, count + 1))))
+    rows, cols = np.nonzero(largest)
+    hull = cv2.convexHull(np.column_stack([cols, rows]).astype(np.int32).reshape(-1, 1, 2))
+    outline = np.zeros((size, size), np.uint8)
+    cv2.fillPoly(outline, [hull], 1)
+    return cv2.erode(outline, np.ones((3, 3), np.uint8)).astype(np.float32)
 
 
 def _template(offsets: np.ndarray, half_m: float, yaw: float) -> np.ndarray:
