@@ -3,17 +3,20 @@ way on the emulator's truth of each sheet (where the printed corner rectangles a
 from the sheet's top-left and top-right corners: what a ruler would measure), cycle times from the
 cell's clock; the reference's Table 1 beside ours. --faults then runs one sheet per fault on a fresh
 emulator (vacuum lost mid-transfer, the lid stuck, a printer fault, a protective stop mid-move, a
-blocked path): each must recover or abort safely, with every sheet and the vacuum module accounted for
+blocked path): each must take effect (a step failed or retried; the blocked drive took longer than the
+unblocked run's), then recover or abort safely, with every sheet and the vacuum module accounted for
 in the emulator's truth. Without --sim: the sheets on a real cell's devices, with the cycle times and
 the host's account of every sheet (the placement errors are then a ruler's job)."""
 from __future__ import annotations
 
 import math
 import re
+import threading
 from pathlib import Path
 
 import numpy as np
 
+from floorloop.host.manipulation.cell_frames import working_pose
 from floorloop.host.manipulation.detection import DepthCamera, detect_station
 from floorloop.host.manipulation.localise import WristCamera, locate_by_board
 from floorloop.host.manipulation.name_tags import NameTagOptions, NameTags
@@ -33,6 +36,7 @@ PRINTER_STEPS = ("take the vacuum module", "pick a blank from the rack", "lay it
 CUTTER_STEPS = ("remove the surplus", "take the vacuum module  ", "pick the printed sheet from the rack",
                 "lay it in the cutter, push it in", "put the vacuum module back  ")
 BAR_MM, BAR_DEG, BAR_CYCLE_S = 0.5, 0.1, 60.0
+MID_MOVE_S = 1.0  # the protective stop this long into its step: the arm is moving then
 
 
 def marks_error(measured, nominal) -> tuple[float, float, float]:
@@ -81,16 +85,43 @@ def fault_injections(sim, cell, fault: str) -> dict:
     """The scenario's fault, injected once before a step of sheet 1 (group/step -> callable)."""
     def inject(payload):
         return lambda: sim.inject(payload)
-    blocked = {"kind": "mir_block_path", "x_min_m": 12.0, "y_min_m": 5.2, "x_max_m": 12.6, "y_max_m": 5.6}
+
+    def during(delay_s, payload):  # once the step's first move is under way
+        return lambda: threading.Timer(delay_s, sim.inject, [payload]).start()
+    blocked = blockage_on_the_way(cell)
     return {
         "vacuum_lost": {"sheet 1/lay it in the rack": inject({"kind": "vacuum_lost"})},
         "lid_stuck": {"sheet 1/open the lid": inject({"kind": "lid_stuck", "stuck": True})},
         "printer_fault": {"sheet 1/print": lambda: (sim.inject({"kind": "station_fault", "station": "printer",
                                                                 "name": "paper_jam"}))},
-        "protective_stop": {"sheet 1/pick a blank from the rack": inject({"kind": "ur_protective_stop",
-                                                                          "reason": "collision"})},
+        "protective_stop": {"sheet 1/pick a blank from the rack": during(MID_MOVE_S, {"kind": "ur_protective_stop",
+                                                                                     "reason": "collision"})},
         "blocked_path": {"sheet 1/drive to the cutter": inject(blocked)},
     }[fault]
+
+
+def blockage_on_the_way(cell, size_m: float = 0.6) -> dict:
+    """A box on the floor halfway between the printer's and the cutter's working poses, on the way the base
+    takes without it (open floor between them), so that it must go round: the fault run's drive is
+    checked against the unblocked run's."""
+    a, b = working_pose(cell, "printer"), working_pose(cell, "laser_cutter")
+    x, y, half = (a[0] + b[0]) / 2, (a[1] + b[1]) / 2, size_m / 2
+    return {"kind": "mir_block_path", "x_min_m": x - half, "y_min_m": y - half, "x_max_m": x + half, "y_max_m": y + half}
+
+
+def took_effect(fault: str, run, unblocked) -> tuple[bool, str]:
+    """Whether the injected fault changed what the cell did (else the trial tested nothing): the blocked
+    path made the drive to the cutter longer than the unblocked run's; every other fault made a step
+    fail or retry."""
+    if fault == "blocked_path":
+        drive = {r.step: r.sim_duration_s for r in run.steps_done if r.status == "ok"}
+        clear = {r.step: r.sim_duration_s for r in unblocked.steps_done if r.status == "ok"}
+        step = "drive to the cutter"
+        if step not in drive or step not in clear:
+            return False, f"no {step!r} in both runs"
+        return drive[step] > clear[step] + 0.5, f"drive to the cutter {drive[step]:.1f} s (unblocked {clear[step]:.1f} s)"
+    hit = [f"{r.step.strip()} {r.status} after {r.attempts}" for r in run.steps_done if r.status != "ok" or r.attempts > 1]
+    return bool(hit), "; ".join(hit[:3]) or "every step ok at the first attempt"
 
 
 def sheet_figures(truth: dict, cell) -> list[dict]:
@@ -183,12 +214,12 @@ def run(args, out: Path, recorder) -> bool:
     ok = (len(done) == args.sheets and all(max(f["print"][:2]) <= BAR_MM / 1000 and max(f["cut"][:2]) <= BAR_MM / 1000
                                            and math.degrees(max(f["print"][2], f["cut"][2])) <= BAR_DEG for f in done))
     if getattr(args, "faults", False):
-        ok &= faults(args, recorder)
+        ok &= faults(args, recorder, main["run"])
     plot(main, figures, out)
     return ok
 
 
-def faults(args, recorder) -> bool:
+def faults(args, recorder, unblocked) -> bool:
     print("\nfaults, one sheet each on a fresh emulator:")
     ok = True
     for fault in ("vacuum_lost", "lid_stuck", "printer_fault", "protective_stop", "blocked_path"):
@@ -197,12 +228,14 @@ def faults(args, recorder) -> bool:
         sheets = {s["id"]: s["support"] for s in truth["workpieces"]["sheets"]}
         module = truth["workpieces"]["module"]["state"]
         safe = truth["ur"]["safety_mode"] == "NORMAL" and module == "fixture" and "module" not in sheets.values()
+        effect, how = took_effect(fault, run, unblocked)
         print(f"  {fault:16s} workflow {run.state:7s}; module {module}; sheets not in the rack: "
               f"{ {k: v for k, v in sheets.items() if v != 'mir'} }; arm {truth['ur']['safety_mode']}; "
-              f"{'safe' if safe else 'NOT SAFE'}")
+              f"{'safe' if safe else 'NOT SAFE'}; the fault {'took effect' if effect else 'DID NOT TAKE EFFECT'}: {how}")
         recorder.record("event", text=f"fault {fault}: {run.state}", detail={"sheets": sheets, "module": module,
-                                                                            "host": result["host"], "safe": safe})
-        ok &= safe
+                                                                            "host": result["host"], "safe": safe,
+                                                                            "took_effect": effect, "effect": how})
+        ok &= safe and effect
     return ok
 
 
