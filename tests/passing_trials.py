@@ -37,6 +37,9 @@ class Kind:
     offset: tuple[float, float]  # the experiment's frame in the planner's arena (its walls round it)
     arena: tuple[float, float]
     horizon_s: float = 2.0  # DWA's rollouts
+    # The barrier filter's look-ahead point: a base turns at 1 rad/s, so only a point 0.5 m ahead of its axle
+    # can move sideways at 0.5 m/s (the fleet's 0.05 m gives it 0.05 m/s: it is hit from the side).
+    barrier_look_ahead_m: float = AvoidanceSettings().look_ahead_m
 
 
 def kinds() -> dict[str, Kind]:
@@ -49,13 +52,17 @@ def kinds() -> dict[str, Kind]:
     base = Kinematics(base_limits.cruise_speed_m_s, base_limits.max_angular_rad_s, base_limits.linear_accel_m_s2,
                       base_limits.angular_accel_rad_s2, 2 * math.hypot(0.445, 0.29), 0.15)
     return {"small robots": Kind("small robots", small, 0.1, 0.6, 40.0, (2.0, 3.0), (9.0, 6.0)),
-            "two bases": Kind("two bases", base, 0.2, 1.4, 40.0, (3.0, 5.0), (11.0, 10.0), 3.0)}
+            "two bases": Kind("two bases", base, 0.2, 1.4, 40.0, (3.0, 5.0), (11.0, 10.0), 3.0, 0.5)}
 
 
 def make_planner(name: str, kind: Kind):
     k = kind.kinematics
     if name == "barrier":
-        settings = AvoidanceSettings(safety_distance_m=k.collision_distance_m + k.margin_m, max_turn_rad_s=k.max_angular_rad_s)
+        # Points l ahead of the axles: centres are at most 2 l closer than the points. The opponent may
+        # change its velocity as our own body can (the same limits), within 2 s (chosen on the tuning seeds).
+        look_ahead = kind.barrier_look_ahead_m
+        settings = AvoidanceSettings(look_ahead_m=look_ahead, safety_distance_m=k.collision_distance_m + k.margin_m + 2 * look_ahead,
+                                     max_turn_rad_s=k.max_angular_rad_s, others_accel_m_s2=k.linear_accel_m_s2, others_time_s=2.0)
         return BarrierPlanner(SafetyFilter(*kind.arena, [], settings))
     arena = (0.0, 0.0, *kind.arena)
     # A base needs more foresight than a small robot: it takes 1.7 s to stop from its cruise.

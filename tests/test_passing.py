@@ -1,7 +1,8 @@
 """Passing a robot coming head-on (tests/passing_trials.py): the three local planners side by side against
 the cooperative, the straight (never yields) and the random opponent, for the small robots and for two
-bases. The bar, for both DWA planners: never a collision. The barrier filter's figures are printed as they
-are (it counts robots it does not drive as standing, so a robot that keeps coming runs into it).
+bases. The bar, for all three planners: never a collision, >= 90 % success. (The barrier filter is given
+the opponent's measured twist and a bound on its acceleration; before, it counted it as standing and ran
+into every opponent that kept coming.)
 
 FLOORLOOP_PASSING_TRIALS sets the trials per planner and policy (make scenarios: 100; here 3);
 FLOORLOOP_PASSING_FAMILIES the seed families run (passing_trials.SEED_FAMILIES; here the tuning and the
@@ -14,11 +15,11 @@ from passing_trials import SEED_FAMILIES, kinds, print_table, run_table, run_tri
 
 TRIALS = int(os.environ.get("FLOORLOOP_PASSING_TRIALS", "3"))
 FAMILIES = os.environ.get("FLOORLOOP_PASSING_FAMILIES", "tuning,held-out").split(",")
-SAFE_PLANNERS = ("dwa", "dwa_passing")
+SAFE_PLANNERS = ("barrier", "dwa", "dwa_passing")
 
 
 @pytest.mark.parametrize("family", FAMILIES)
-def test_the_dwa_planners_pass_every_opponent_without_collision(family):
+def test_the_planners_pass_every_opponent_without_collision(family):
     assert family in SEED_FAMILIES, f"FLOORLOOP_PASSING_FAMILIES: one of {', '.join(SEED_FAMILIES)}, not {family!r}"
     results = run_table(TRIALS, family=family)
     print_table(results, TRIALS, family)

@@ -5,7 +5,11 @@ Each robot's point a look-ahead distance l in front of its axle moves as a singl
 for a twist (v, w) its velocity is u = v f + w l n (f its front, n its left), and any u is reachable.
 The filter changes the robots' desired u as little as possible (least squares) subject to, for
 every pair, h = |p_i - p_j|^2 - d^2 with dh/dt >= -gamma h (so h >= 0 is never left), and the same
-against obstacles, walls and robots that are not being driven (those take no share of the effort),
+against obstacles, walls and robots that are not being driven (those take no share of the effort:
+an undriven robot's measured twist gives its look-ahead point's velocity v_j, and the pair's condition
+is on the relative velocity, -2 d . (u_i - v_j) <= gamma h; as it may change its velocity before the
+next call, a moving one is also allowed others_accel_m_s2 times others_time_s of any direction, which
+takes 2 |d| of that off the bound; a standing one (twist 0) is a fixed point, as it always was),
 and each velocity within the robots' speed (robots already closer than the safety distance would
 otherwise be told to part at any speed the constraints ask for).
 
@@ -56,6 +60,11 @@ class AvoidanceSettings:
     stall_time_s: float = 0.4
     keep_right_rad: float = math.radians(60)
     keep_right_time_s: float = 1.2
+    # What a moving undriven robot (an opponent, another fleet's base) may do to its velocity within
+    # others_time_s (None: the filter's time scale 1 / gamma): each pair constraint with it is kept for
+    # any velocity within others_accel_m_s2 x that of the measured one. 0: its measured velocity only.
+    others_accel_m_s2: float = 0.0
+    others_time_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -63,7 +72,8 @@ class RobotMotion:
     x_m: float
     y_m: float
     heading_rad: float
-    linear_m_s: float = 0.0     # the twist it wants (0 for robots that are not being driven)
+    # driven: the twist it wants; not driven: its measured twist (0, the default, counts it as standing)
+    linear_m_s: float = 0.0
     angular_rad_s: float = 0.0
     driven: bool = True
 
@@ -138,7 +148,12 @@ class SafetyFilter:
         wanted = np.column_stack([twists[:, 0] * c - twists[:, 1] * s.look_ahead_m * sn,
                                   twists[:, 0] * sn + twists[:, 1] * s.look_ahead_m * c])
         preferred = np.array([self._keep_right(i, wanted[k], now_s) for k, i in enumerate(driven_ids)])
-        rows = self._constraints(points, is_driven, at)
+        # Undriven robots' look-ahead point velocities, from their measured twists (0 for standing ones).
+        twist_all = np.array([(m.linear_m_s, m.angular_rad_s) for m in motions]).reshape(-1, 2)
+        moving = np.where(is_driven[:, None], 0.0, np.column_stack(
+            [twist_all[:, 0] * cos - twist_all[:, 1] * s.look_ahead_m * sin,
+             twist_all[:, 0] * sin + twist_all[:, 1] * s.look_ahead_m * cos]))
+        rows = self._constraints(points, is_driven, at, moving)
         u = self._solve(preferred, rows)
         safe_speed, wanted_speed = np.hypot(u[:, 0], u[:, 1]), np.hypot(wanted[:, 0], wanted[:, 1])
         untouched = np.all(np.abs(u - wanted) <= 1e-9 + 1e-5 * np.abs(wanted), axis=1)  # np.allclose's test
@@ -154,9 +169,11 @@ class SafetyFilter:
 
     # ------------------------------------------------------------------------------ the programme
 
-    def _constraints(self, points: np.ndarray, is_driven: np.ndarray, at: np.ndarray) -> _Rows:
+    def _constraints(self, points: np.ndarray, is_driven: np.ndarray, at: np.ndarray,
+                     moving: np.ndarray | None = None) -> _Rows:
         """Every constraint of the programme: each pair with a driven robot once, then each driven
-        robot's nearby walls and obstacles."""
+        robot's nearby walls and obstacles. moving: each robot's look-ahead point velocity if it is
+        undriven and moves (zero rows otherwise)."""
         s = self.settings
         count = len(points)
         driven_index = np.full(count, -1)
@@ -168,6 +185,13 @@ class SafetyFilter:
         h = np.einsum("ij,ij->i", d, d) - s.safety_distance_m ** 2
         second = driven_index[b]
         first_coef, second_coef = -2 * d, np.where((second >= 0)[:, None], 2 * d, 0.0)
+        pair_bound = s.gamma_per_s * h
+        if moving is not None and np.any(moving[b]):
+            # dh/dt = 2 d . (u_i - v_j) >= -gamma h with v_j within others_accel x time of the measured one
+            v = moving[b]
+            spread = s.others_accel_m_s2 * (1.0 / s.gamma_per_s if s.others_time_s is None else s.others_time_s)
+            room = np.where(np.any(v != 0.0, axis=1), spread * np.hypot(d[:, 0], d[:, 1]), 0.0)
+            pair_bound = pair_bound - 2 * np.einsum("ij,ij->i", d, v) - 2 * room
         robot, normal, distance = self._boundaries(points[at])
         boundary_h = distance ** 2 - s.obstacle_clearance_m ** 2
         limited = np.repeat(np.arange(len(at)), 4)  # +-x, +-y of each driven robot's velocity
@@ -176,7 +200,7 @@ class SafetyFilter:
         return _Rows(np.concatenate([driven_index[a], robot, limited]), np.concatenate([second, np.full(alone, -1)]),
                      np.vstack([first_coef, -2 * distance[:, None] * normal, limits]),  # d(distance^2)/dp = 2 distance normal
                      np.vstack([second_coef, np.zeros((alone, 2))]),
-                     np.concatenate([s.gamma_per_s * h, s.gamma_per_s * boundary_h, np.full(len(limited), s.max_speed_m_s)]))
+                     np.concatenate([pair_bound, s.gamma_per_s * boundary_h, np.full(len(limited), s.max_speed_m_s)]))
 
     def _boundaries(self, p: np.ndarray):
         """(robot, outward normal, distance) from each wall and obstacle near each point, as arrays."""

@@ -7,8 +7,10 @@ not); goals: where each driven robot is heading (its next waypoint), when known;
 (vx, vy) of robots that move on their own (an opponent, another fleet's base), when known. The twist of
 each driven robot comes back.
 
-- "barrier": the fleet's barrier-certificate safety filter (collision_avoidance.SafetyFilter), wrapped as
-  it is: it changes the wanted twists as little as it must; robots it does not drive count as standing.
+- "barrier": the fleet's barrier-certificate safety filter (collision_avoidance.SafetyFilter): it changes
+  the wanted twists as little as it must; an undriven robot with a measured velocity is handed to it with
+  that twist (speed along its heading, turn rate from its heading a call ago), so each pair condition is on
+  the relative velocity; without one it counts as standing.
 - "dwa": the dynamic window approach: target twists over the whole range (reverse limit to top speed,
   every turn rate) are each reached from the present twist at the acceleration limits and rolled out over a
   horizon against the other robots. A robot that moves on its own is predicted at its velocity and grown
@@ -52,8 +54,21 @@ class LocalPlanner(Protocol):
 class BarrierPlanner:
     safety: SafetyFilter
     name: str = "barrier"
+    _last_heading: dict[int, tuple[float, float]] = field(default_factory=dict)  # id -> (time, heading)
 
     def filter(self, robots, now_s, goals=None, velocities=None) -> dict[int, Twist]:
+        if velocities:
+            robots = dict(robots)
+            for i, (vx, vy) in velocities.items():
+                m = robots.get(i)
+                if m is None or m.driven:
+                    continue
+                last = self._last_heading.get(i)
+                self._last_heading[i] = (now_s, m.heading_rad)
+                turn = (wrap_angle(m.heading_rad - last[1]) / (now_s - last[0])
+                        if last is not None and now_s > last[0] else 0.0)
+                speed = vx * math.cos(m.heading_rad) + vy * math.sin(m.heading_rad)
+                robots[i] = RobotMotion(m.x_m, m.y_m, m.heading_rad, speed, turn, driven=False)
         return self.safety.filter(robots, now_s)
 
     def __getattr__(self, name: str):  # the filter's own state (stats, keeping_right) stays reachable

@@ -6,11 +6,13 @@ by moving the arm (issue 15's close-range part).
    mount (the ToF camera in the flange frame, cells' [tof_camera] mount or a calibration's).
 2. Accumulation: the points of all views inside a box around the connector's nominal pose (the
    station's pose and the cell file's socket/holder place), voxel-averaged with Open3D (1 mm).
-3. The face plane by RANSAC (Open3D segment_plane) among points near the nominal face height.
+3. The face plane by RANSAC (Open3D segment_plane) among points near the nominal face height, refined
+   by least squares on ever tighter inliers.
 4. Socket: slots are where the face has no points (a slot returns its bottom 20 mm below, or
    nothing). On a 0.5 mm raster of the face points in the plane, cells farther than EMPTY_RADIUS_M
-   from every face point are empty; the connector's slot template is matched over x, y and yaw
-   (OpenCV matchTemplate at each yaw), then each slot's centre is the centroid of its empty cells.
+   from every face point are empty (+1, face -1, outside the face's outline 0); the connector's slot
+   template is matched over x, y (within SEARCH_M of the nominal) and yaw (OpenCV matchTemplate at each
+   yaw), then each slot's centre is the centroid of its empty cells.
    Plug: pins are the points pin_length_m above the face; each pin's centre is the robust centroid of
    its tip's points, found the same way (the pin template on a raster of tip points).
 5. The connector's pose: the layout (cells' ConnectorSpec offsets) fitted rigidly (2D Kabsch in the
