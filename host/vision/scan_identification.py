@@ -236,14 +236,7 @@ class Icp:
             keep = np.isfinite(distance)
             if keep.sum() < 3:
                 break
-            source, target = outline[index[keep]], scan[keep]
-            mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-            u, _, vt = np.linalg.svd((source - mu_s).T @ (target - mu_t))
-            step = vt.T @ u.T
-            if np.linalg.det(step) < 0:
-                vt[-1] *= -1
-                step = vt.T @ u.T
-            new_translation = mu_t - step @ mu_s
+            step, new_translation = _kabsch_2d(outline[index[keep]], scan[keep])
             done = np.abs(new_translation - translation).max() < 1e-4 and np.abs(step - rotation).max() < 1e-5
             rotation, translation = step, new_translation
             if done:
