@@ -43,6 +43,20 @@ def test_dwa_gives_way_to_a_robot_that_keeps_coming():
     assert abs(twist[1]) > 0.0
 
 
+@pytest.mark.parametrize("name", ["dwa", "dwa_passing"])
+def test_as_the_fleets_filter_dwa_keeps_a_safe_wanted_twist_and_changes_one_that_is_not(name):
+    """The fleet controller gives the planner each mission's wanted twist and no goals (as it gives the
+    barrier filter): a safe one, turning on the spot to face a target included, comes back unchanged; one
+    that drives into a robot standing ahead does not. (Before, DWA made a goal of the twist's straight line
+    only, so robots asked to turn towards their targets stood still and every mission timed out.)"""
+    planner = make_local_planner(name, 6.0, 3.0, [], AvoidanceSettings())
+    alone = {0: RobotMotion(1.0, 1.5, 0.0, 0.0, 1.2)}
+    assert planner.filter(alone, 0.0)[0] == (0.0, 1.2)
+    assert planner.filter({0: RobotMotion(1.0, 1.5, 0.0, 0.2, 0.1)}, 0.1)[0] == (0.2, 0.1)
+    blocked = {0: RobotMotion(1.0, 1.5, 0.0, 0.25, 0.0), 1: RobotMotion(1.35, 1.5, 0.0, driven=False)}
+    assert planner.filter(blocked, 0.2)[0] != (0.25, 0.0)
+
+
 def test_the_reach_of_a_robot_covers_every_manoeuvre_within_its_limits():
     """reach_radius_m bounds how far a robot can get from its constant-velocity prediction: random
     bang-bang twists (the extremes of its limits, switched at random) never take it further."""

@@ -2,7 +2,7 @@
 ground truth.
 
     floorloop experiments [CELL] [--single N] [--multi N] [--sequential N] [--robustness]
-                          [--calibration DIR] [--record FILE] [--plot DIR]
+                          [--calibration DIR] [--record FILE] [--plot DIR] [--local-planner NAME]
 
 (1) single: each robot in turn, N trials per robot, each to another target (trials.py chooses them for
     any cell), the others parked where their trials left them.
@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from floorloop.cells.description import DEFAULT_CELL, CellDescription, load_cell
-from floorloop.host.fleet.controller import FleetController
+from floorloop.cells.laser_specs import LOCAL_PLANNERS
+from floorloop.host.fleet.controller import FleetController, FleetSettings
 from floorloop.host.recording import Recorder, TrialSummary, summarize
 from floorloop.tools.bench_perception import BAR_PERCEPTION_CORE_SHARE
 from floorloop.tools.cell_session import emulated_cell, fleet_session, measure_intrinsics, robot_drivers
@@ -105,7 +106,8 @@ def perception_share(fleet: FleetController) -> tuple[float, str]:
 
 def run_experiments(cell_file: Path, single: int, multi: int, sequential: int, robustness: bool,
                     record: Path | None, calibration_dir: Path | None = None,
-                    measure_lenses: bool = False) -> tuple[bool, dict[str, TrialSummary], Experiments]:
+                    measure_lenses: bool = False, local_planner: str | None = None
+                    ) -> tuple[bool, dict[str, TrialSummary], Experiments]:
     """measure_lenses: first measure the cameras' intrinsics into calibration_dir from chessboard
     views (as a lab would), then run on them."""
     with emulated_cell(cell_file) as (sim, cell_copy):
@@ -126,7 +128,8 @@ def run_experiments(cell_file: Path, single: int, multi: int, sequential: int, r
 
         try:
             with fleet_session(cell, sim.session, robot_drivers(cell, sim.endpoints), recorder=recorder,
-                               calibration_dir=calibration_dir) as fleet:
+                               calibration_dir=calibration_dir,
+                               settings=FleetSettings(local_planner=local_planner)) as fleet:
                 print(f"emulated cell {cell.name} in its own process (zenoh {sim.endpoint}); "
                       f"{len(fleet.drivers)} robots connected, {len(fleet.perception)} cameras calibrated", flush=True)
                 experiments = Experiments(fleet, sim, recorder)
@@ -175,11 +178,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--calibration", type=Path, help="camera intrinsics (floorloop calibrate); default: the cell's")
     parser.add_argument("--record", type=Path, help="write the run to this JSON Lines file")
     parser.add_argument("--plot", type=Path, help="draw the recording's plots into this folder (needs --record)")
+    parser.add_argument("--local-planner", choices=LOCAL_PLANNERS,
+                        help="the fleet's local planner (default: the cell file's [fleet] local_planner)")
     args = parser.parse_args(argv)
     if args.plot and not args.record:
         parser.error("--plot needs --record")
     passed, _, _ = run_experiments(Path(args.cell), args.single, args.multi, args.sequential, args.robustness,
-                                   args.record, args.calibration)
+                                   args.record, args.calibration, local_planner=args.local_planner)
     if args.plot:
         from floorloop.tools import plot
         plot.main([str(args.record), "--out", str(args.plot)])

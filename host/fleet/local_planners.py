@@ -150,14 +150,14 @@ class Dwa:
         for i, robot in robots.items():
             if not robot.driven:
                 continue
-            goal = goals.get(i)
-            if goal is None:  # where the wanted twist leads over the horizon
-                h = self.settings.horizon_s
+            goal, wanted = goals.get(i), None
+            if goal is None:  # a filter of the caller's twist (the fleet's missions): kept while it is safe
+                h, wanted = self.settings.horizon_s, (robot.linear_m_s, robot.angular_rad_s)
                 goal = (robot.x_m + robot.linear_m_s * h * math.cos(robot.heading_rad),
                         robot.y_m + robot.linear_m_s * h * math.sin(robot.heading_rad))
             others = [(j, r) for j, r in robots.items() if j != i]
             steered = self.steer_goal(i, robot, goal, others, velocities)
-            result[i] = self._choose(i, robot, steered, others, velocities, turning)
+            result[i] = self._choose(i, robot, steered, others, velocities, turning, wanted)
         self._current.update(result)
         return result
 
@@ -184,16 +184,18 @@ class Dwa:
             reach.append(spread)
         return np.array(paths).reshape(len(paths), len(times), 2), np.array(reach).reshape(len(paths), len(times))
 
-    def _rollouts(self, i, robot: RobotMotion):
+    def _rollouts(self, i, robot: RobotMotion, wanted: Twist | None = None):
         """Target twists (S,) over the whole range (reverse to top speed, every turn rate), each reached from
         the present twist at the acceleration limits and then held; the twist commanded for the next period
         (S,) and the arcs (S, T) at the horizon's times (T,). Ramping to a target shows what braking hard,
         or speeding off the line, does within the horizon (a window of constant twists round the present
-        one does not: from standstill, none of them gets anywhere)."""
+        one does not: from standstill, none of them gets anywhere). With wanted (the caller's twist) among the
+        targets, also its index (-1: none)."""
         k, s = self.kinematics, self.settings
         v0, w0 = self._current.get(i, (0.0, 0.0))
-        v = np.union1d(np.linspace(-k.max_reverse_m_s, k.max_linear_m_s, s.linear_samples), [0.0, v0])
-        w = np.union1d(np.linspace(-k.max_angular_rad_s, k.max_angular_rad_s, s.angular_samples), [0.0, w0])
+        extra_v, extra_w = ([0.0, v0], [0.0, w0]) if wanted is None else ([0.0, v0, wanted[0]], [0.0, w0, wanted[1]])
+        v = np.union1d(np.linspace(-k.max_reverse_m_s, k.max_linear_m_s, s.linear_samples), extra_v)
+        w = np.union1d(np.linspace(-k.max_angular_rad_s, k.max_angular_rad_s, s.angular_samples), extra_w)
         vt, wt = (a.ravel() for a in np.meshgrid(v, w))
         dt = s.rollout_step_s / 2
         fine = dt * np.arange(1, 2 * int(round(s.horizon_s / s.rollout_step_s)) + 1)
@@ -205,11 +207,12 @@ class Dwa:
         y = robot.y_m + np.cumsum(lin * np.sin(mid), axis=1) * dt
         dv, dw = k.linear_accel_m_s2 * s.period_s, k.angular_accel_rad_s2 * s.period_s
         command_v, command_w = v0 + np.clip(vt - v0, -dv, dv), w0 + np.clip(wt - w0, -dw, dw)
-        return command_v, command_w, fine[1::2], x[:, 1::2], y[:, 1::2]
+        kept = -1 if wanted is None else int(np.flatnonzero((vt == wanted[0]) & (wt == wanted[1]))[0])
+        return command_v, command_w, fine[1::2], x[:, 1::2], y[:, 1::2], kept
 
-    def _choose(self, i, robot: RobotMotion, goal, others, velocities, turning) -> Twist:
+    def _choose(self, i, robot: RobotMotion, goal, others, velocities, turning, wanted: Twist | None = None) -> Twist:
         k, s = self.kinematics, self.settings
-        vv, ww, times, x, y = self._rollouts(i, robot)
+        vv, ww, times, x, y, kept = self._rollouts(i, robot, wanted)
         limit = k.collision_distance_m + k.margin_m
         # slack: how far each twist's arc stays outside every other robot's reach grown by the collision
         # distance and the margin, at its worst moment of the horizon (negative: it may meet it).
@@ -225,6 +228,8 @@ class Dwa:
         # Clear of every robot's reach over the whole horizon: "could stop before it" is no safety against
         # a robot that keeps coming, so a twist whose arc may meet another inside the horizon is out.
         admissible = (slack >= 0) & (wall > k.margin_m)
+        if kept >= 0 and admissible[kept]:
+            return wanted
         if not admissible.any():
             # Nothing is sure to stay clear: the twist whose worst moment is least bad (braking, backing
             # away or turning off the line, whichever keeps the most room), among those clear of the walls.
