@@ -79,11 +79,13 @@ def test_a_jam_at_the_socket_stops_the_arm_and_the_abort_puts_the_plug_back(cell
     with pytest.raises(WorkflowFailed) as failed:
         run.run()
     truth = sim.truth()
+    done = "; ".join(f"{r.step}: {r.status} {r.error}" for r in run.steps_done)
+    assert failed.value.step == "insert the plug", f"{failed.value}\n  steps: {done}\n  clock: {truth['clock']}"
     insert = next(r for r in run.steps_done if r.step == "insert the plug")
     jams = truth["workpieces"]["plug"]["jams"] - jams_before
     print(f"{failed.value}\n  attempts {insert.attempts}; jams {jams}; plug {truth['workpieces']['plug']['state']}; "
           f"arm {truth['ur']['safety_mode']}; abort {run.steps_done[-1].status}")
-    assert failed.value.step == "insert the plug" and insert.attempts == 2 and jams == 2
+    assert insert.attempts == 2 and jams == 2
     assert truth["workpieces"]["plug"]["state"] == "holder" and run.steps_done[-1].status == "ok"
     assert truth["ur"]["safety_mode"] == "NORMAL"
 

@@ -291,13 +291,15 @@ class UrDriver:
         if status.emergency_stopped:
             raise UrSafetyStop("the emergency stop is still pressed: release it first")
         if status.protective_stopped:
-            deadline = time.monotonic() + UNLOCK_RETRY_S
+            # The 5 s are the controller's (its clock is the state stream's timestamp); the wall-clock bound
+            # is for a controller whose clock stands still.
+            deadline_s, wall_deadline = status.controller_time_s + UNLOCK_RETRY_S, time.monotonic() + 4 * UNLOCK_RETRY_S
             while True:
                 try:
                     self._dashboard(lambda d: d.unlockProtectiveStop())
                     break
                 except UrCommandError:
-                    if time.monotonic() > deadline:
+                    if self.status().controller_time_s > deadline_s or time.monotonic() > wall_deadline:
                         raise
                     time.sleep(0.2)
             self._wait_for(lambda s: not s.protective_stopped, "the protective stop to clear", self.ready_timeout_s)

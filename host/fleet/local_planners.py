@@ -87,6 +87,12 @@ class Kinematics:
     collision_distance_m: float  # centres closer than this collide
     margin_m: float = 0.08  # kept beyond the collision distance
     max_reverse_m_s: float = 0.0  # backing away is an escape too (0: never reverses)
+    wall_distance_m: float | None = None  # centres kept this far from walls and boxes (None: half the
+    # collision distance plus the margin)
+
+    @property
+    def from_walls_m(self) -> float:
+        return self.collision_distance_m / 2 + self.margin_m if self.wall_distance_m is None else self.wall_distance_m
 
 
 def reach_radius_m(times_s: np.ndarray, speed_m_s: float, angular_rad_s: float, limits: Kinematics,
@@ -223,17 +229,18 @@ class Dwa:
             gaps = np.hypot(x[:, None, :] - paths[None, :, :, 0], y[:, None, :] - paths[None, :, :, 1])
             slack = (gaps - reach[None] - limit).min(axis=(1, 2))
             clearance = gaps.min(axis=(1, 2))
-        wall = self._wall_clearance(x, y)
-        clearance = np.minimum(clearance, wall)
+        wall = self._wall_distance(x, y)
+        clear_of_walls = wall >= k.from_walls_m
+        clearance = np.minimum(clearance, wall - k.collision_distance_m / 2)
         # Clear of every robot's reach over the whole horizon: "could stop before it" is no safety against
         # a robot that keeps coming, so a twist whose arc may meet another inside the horizon is out.
-        admissible = (slack >= 0) & (wall > k.margin_m)
+        admissible = (slack >= 0) & clear_of_walls
         if kept >= 0 and admissible[kept]:
             return wanted
         if not admissible.any():
             # Nothing is sure to stay clear: the twist whose worst moment is least bad (braking, backing
             # away or turning off the line, whichever keeps the most room), among those clear of the walls.
-            least_bad = np.lexsort((clearance, slack, wall > k.margin_m))[-1]
+            least_bad = np.lexsort((clearance, slack, clear_of_walls))[-1]
             return float(vv[least_bad]), float(ww[least_bad])
         end = np.column_stack([x[:, -1], y[:, -1]])
         start_to_goal = math.hypot(goal[0] - robot.x_m, goal[1] - robot.y_m)
@@ -248,18 +255,17 @@ class Dwa:
         best = int(np.argmax(np.where(admissible, score, -np.inf)))
         return float(vv[best]), float(ww[best])
 
-    def _wall_clearance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        clearance = np.full(len(x), np.inf)
-        half = self.kinematics.collision_distance_m / 2
+    def _wall_distance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The closest each arc (rows of x, y) comes to a wall or a box, centre to surface."""
+        distance = np.full(len(x), np.inf)
         if self.arena is not None:
             x0, y0, x1, y1 = self.arena
-            edge = np.minimum.reduce([x - x0, x1 - x, y - y0, y1 - y]).min(axis=1) - half
-            clearance = np.minimum(clearance, edge)
+            distance = np.minimum(distance, np.minimum.reduce([x - x0, x1 - x, y - y0, y1 - y]).min(axis=1))
         for box in self.obstacles:
             dx = np.maximum(np.maximum(box.x_min_m - x, 0), x - box.x_max_m)
             dy = np.maximum(np.maximum(box.y_min_m - y, 0), y - box.y_max_m)
-            clearance = np.minimum(clearance, np.hypot(dx, dy).min(axis=1) - half)
-        return clearance
+            distance = np.minimum(distance, np.hypot(dx, dy).min(axis=1))
+        return distance
 
 
 @dataclass
@@ -301,9 +307,9 @@ class DwaPassing(Dwa):
             point = here + line * distance / 2 + side * right * self.passing_offset_m
             arrive_s = float(np.hypot(*(point - here))) / self.kinematics.max_linear_m_s
             then = np.array([other.x_m, other.y_m]) + velocity * arrive_s
-            walls = float(self._wall_clearance(point[None, None, 0], point[None, None, 1])[0])
+            walls = float(self._wall_distance(point[None, None, 0], point[None, None, 1])[0])
             room[side] = (float(np.hypot(*(point - then))) + self.keep_right_m * ((side == 1) + (side == self._side.get(robot_id)))
-                          - (np.inf if walls < self.kinematics.margin_m else 0.0), point)
+                          - (np.inf if walls < self.kinematics.from_walls_m else 0.0), point)
         side = max(room, key=lambda k: room[k][0])
         # Within reach of the opponent the side is kept: going over to the other one now would cross in
         # front of it (the opponent may speed up or turn into the crossing).
@@ -323,7 +329,13 @@ def make_local_planner(name: str, arena_length_m: float, arena_width_m: float, o
         raise ValueError(f"local planner is one of {', '.join(LOCAL_PLANNERS)}, not {name!r}")
     if name == "barrier":
         return BarrierPlanner(SafetyFilter(arena_length_m, arena_width_m, obstacles, avoidance))
-    kinematics = kinematics or Kinematics(0.25, avoidance.max_turn_rad_s, 1.0, 4.0, avoidance.safety_distance_m)
+    # The fleet's robots keep what the barrier filter guarantees at worst: its safety distance is between
+    # points look_ahead_m ahead of the centres, so centres 2 look_ahead_m closer (bodies 0.14 m square still
+    # clear); and its obstacle clearance from walls and boxes. The path planner's routes pass parked robots
+    # and boxes farther off than that, so a route is never shut to DWA.
+    kinematics = kinematics or Kinematics(0.25, avoidance.max_turn_rad_s, 1.0, 4.0,
+                                          avoidance.safety_distance_m - 2 * avoidance.look_ahead_m, margin_m=0.0,
+                                          wall_distance_m=avoidance.obstacle_clearance_m)
     arena = (0.0, 0.0, arena_length_m, arena_width_m)
     if name == "dwa":
         return Dwa(kinematics, arena, obstacles)

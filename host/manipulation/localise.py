@@ -42,8 +42,10 @@ class WristCamera:
             if frame is not None and frame.timestamp_s > time_s:
                 return grayscale(frame.image)
             time.sleep(0.01)
+        last = self.source.latest().get(self.camera)
         raise CalibrationError(f"no frame from the {self.camera} camera exposed after t={time_s:.3f} s "
-                               f"in {FRAME_TIMEOUT_S} s")
+                               f"in {FRAME_TIMEOUT_S} s (" + ("none came" if last is None else
+                               f"the last one, frame {last.frame_id}, at t={last.timestamp_s:.3f} s") + ")")
 
     def close(self) -> None:
         self.source.close()

@@ -45,8 +45,9 @@ class CaptureWorker:
     def offer(self, sensor: str, take: Callable[[], Any]) -> None:
         """Takes a capture (take(), on the caller's thread: the pose and time of now) if it is wanted."""
         if self.wanted(sensor):
+            capture = take()  # first: a capture that raises must not leave the sensor waiting for ever
             self._pending.add(sensor)
-            self._work.put((sensor, take()))
+            self._work.put((sensor, capture))
 
     def _run(self) -> None:
         while (item := self._work.get()) is not None:
