@@ -15,13 +15,13 @@ from floorloop.cells import zenoh_keys
 from floorloop.cells.sensor_specs import floor_matrix, invert, station_body, translate
 from floorloop.host.manipulation.calibration_moves import arm_mount, pose_matrix
 from floorloop.host.manipulation.cell_frames import arm_base_to_world, flange_pose
+from floorloop.host.manipulation.localise import FRAME_TIMEOUT_S
 from floorloop.host.vision.clouds.detector import Detection, detect
 from floorloop.host.vision.clouds.files import frame_points
 from floorloop.host.vision.clouds.models import station_models
 from floorloop.host.vision.depth_sources import ZenohDepthSource
 
 DETECTED_WITHIN_M = 0.25
-FRAME_TIMEOUT_S = 10.0
 LOOK_HEIGHT_M = 0.35  # the fingertip above the arm's base when looking
 LOOK_OUT_M = 0.4  # and this far out from its axis (short of a station 20 cm from the base)
 

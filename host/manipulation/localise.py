@@ -25,7 +25,10 @@ from floorloop.host.manipulation.cell_frames import station_from_map
 from floorloop.host.vision.calibration import CalibrationError, nominal_intrinsics
 from floorloop.host.vision.camera_sources import ZenohCameraSource, grayscale
 
-FRAME_TIMEOUT_S = 10.0
+# How long an arm camera may give no new frame before it counts as gone. Generous: a healthy one gives
+# several a second, but on a loaded 2-core machine the emulated cell once gave the wrist camera none for
+# over 10 s (a test failed on it, 1 run in 8 with the machine loaded on purpose; cause not found).
+FRAME_TIMEOUT_S = 30.0
 
 
 class WristCamera:
