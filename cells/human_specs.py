@@ -32,18 +32,17 @@ and checks; description.py loads them, as every other section):
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from floorloop.cells.checks import Invalid
+from floorloop.cells.checks import Invalid, _positive
+from floorloop.cells.mir_bases import _NAME  # a zenoh key chunk: in state keys and the scene's body names
 
 if TYPE_CHECKING:
     from floorloop.cells.description import CellDescription
 
 HUMAN_SECTIONS = frozenset({"human_walk", "mir_safety"})
 MAX_WALK_SPEED_M_S = 3.0  # a person running; ISO 13855 takes 1.6 m/s for walking
-_NAME = re.compile(r"[A-Za-z0-9_-]+")  # in zenoh state keys and the scene's body names
 
 
 @dataclass(frozen=True)
@@ -157,9 +156,7 @@ def check_humans(cell: CellDescription) -> None:
         names.add(walk.name)
         check_walk(walk, where, floor)
     safety = cell.people.safety
-    for key in ("response_time_s", "brake_decel_m_s2", "tolerance_m", "warning_speed_m_s"):
-        if not getattr(safety, key) > 0:
-            raise Invalid(f"[mir_safety] {key}", f"must be positive, not {getattr(safety, key)}")
+    _positive(safety, "[mir_safety]", "response_time_s", "brake_decel_m_s2", "tolerance_m", "warning_speed_m_s")
     for key in ("side_margin_m", "warning_extra_m", "warning_side_margin_m", "resume_delay_s", "replan_after_s",
                 "replan_margin_m", "standoff_m"):
         if getattr(safety, key) < 0:

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from floorloop.cells.checks import Invalid
+from floorloop.cells.checks import Invalid, _positive
 
 
 @dataclass(frozen=True)
@@ -192,9 +192,7 @@ def _check_connector(c: ConnectorSpec) -> None:
     where = "[workpieces.plug.connector]"
     if c.pins < 1:
         raise Invalid(f"{where} pins", "at least one pin")
-    for name in ("pitch_m", "pin_width_m", "pin_length_m", "slot_width_m", "slot_depth_m"):
-        if not getattr(c, name) > 0:
-            raise Invalid(f"{where} {name}", "must be positive")
+    _positive(c, where, "pitch_m", "pin_width_m", "pin_length_m", "slot_width_m", "slot_depth_m")
     if not c.pin_width_m < c.slot_width_m:
         raise Invalid(f"{where} pin_width_m", "a pin must be narrower than its slot")
     if c.pins > 1 and not c.slot_width_m < c.pitch_m:

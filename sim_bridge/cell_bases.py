@@ -26,7 +26,7 @@ from floorloop.cells.mir_bases import PRIMARY_BASE, mir_bases
 from floorloop.cells.sensor_specs import floor_matrix
 from floorloop.sim_bridge.clock import SimClock
 from floorloop.sim_bridge.humans import Humans
-from floorloop.sim_bridge.mir.base import map_from_spec
+from floorloop.sim_bridge.mir.base import BaseLimits, map_from_spec
 from floorloop.sim_bridge.mir.emulator import MirConfig, MirEmulator, Pose
 from floorloop.sim_bridge.mir.safety_fields import contact, footprint
 from floorloop.sim_bridge.sensors.laser_devices import LaserScanners
@@ -63,7 +63,8 @@ class CellBases:
         self._touching: set[str] = set()
         self._floor_lock = threading.Lock()  # the gaps: measured on the clock's thread, read by the state's
         first = next(iter(self.emulators.values()), None)
-        self._body_m = (first.base.limits.length_m, first.base.limits.width_m) if first else (0.89, 0.58)
+        limits = first.base.limits if first else BaseLimits()
+        self._body_m = (limits.length_m, limits.width_m)
         self.step_floor(0.0)
         clock.add("floor", FLOOR_PERIOD_S, self.step_floor)
 

@@ -27,3 +27,12 @@ def advance(pose: Pose, linear_m_s: float, angular_rad_s: float, dt_s: float) ->
         dx = radius * (math.sin(pose.heading_rad + dtheta) - math.sin(pose.heading_rad))
         dy = -radius * (math.cos(pose.heading_rad + dtheta) - math.cos(pose.heading_rad))
     return Pose(pose.x_m + dx, pose.y_m + dy, wrap_angle(pose.heading_rad + dtheta))
+
+
+def along_legs(starts, legs, lengths, s_m: float) -> tuple[float, float, float]:
+    """(x, y, heading) s_m along a walk of straight legs (legs[k], lengths[k] long, from starts[k]: numpy
+    arrays), s_m from 0 to their total; the heading is the leg's."""
+    ends = lengths.cumsum()
+    k = min(int(ends.searchsorted(s_m, side="right")), len(legs) - 1)
+    x, y = starts[k] + legs[k] / lengths[k] * (s_m - (ends[k - 1] if k else 0.0))
+    return float(x), float(y), math.atan2(legs[k, 1], legs[k, 0])

@@ -29,7 +29,7 @@ from shapely.geometry import Point
 from floorloop.cells.description import CellDescription
 from floorloop.cells.human_specs import HumanWalk, walk_from_json
 from floorloop.cells.sensor_specs import Human
-from floorloop.sim_bridge.geometry import Pose, wrap_angle
+from floorloop.sim_bridge.geometry import Pose, along_legs, wrap_angle
 
 PERSONAL_SPACE_M = 0.1  # people walk no nearer than this to a base (a moving base may still come nearer to them)
 PATIENCE_S = 4.0  # a scripted person waits this long for a base in the way, then walks on regardless
@@ -114,11 +114,7 @@ class Walker:
             return  # standing
         self.along_m += self.walk.speed_m_s * dt_s
         s = self.along_m % total if self.walk.loop else min(self.along_m, total)
-        ends = np.cumsum(self.lengths)
-        k = min(int(np.searchsorted(ends, s, side="right")), len(self.legs) - 1)
-        into = s - (ends[k - 1] if k else 0.0)
-        self.x_m, self.y_m = self.points[k] + self.legs[k] / self.lengths[k] * into
-        self.heading_rad = math.atan2(self.legs[k, 1], self.legs[k, 0])
+        self.x_m, self.y_m, self.heading_rad = along_legs(self.points, self.legs, self.lengths, s)
 
     def _wander(self, dt_s: float) -> None:
         walk, area = self.walk, self.walk.random
@@ -178,10 +174,6 @@ class Humans:
             del self._walkers[name]
             for scene in self._scenes:
                 scene.remove_human(name)
-
-    def names(self) -> list[str]:
-        with self._lock:
-            return list(self._walkers)
 
     def step(self, dt_s: float, bases: list = ()) -> None:
         """Everybody one step on (bases: the bases' outlines, which people do not walk into), then shown."""

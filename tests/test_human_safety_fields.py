@@ -162,7 +162,7 @@ def test_a_human_walking_into_the_path_stops_the_base_and_it_drives_on(capsys):
               f" m/s, {warned['mission_text']!r}\nstanding: state {held['state_id']} {held['state_text']!r}, "
               f"{held['velocity']['linear']:.2f} m/s, {held['mission_text']!r}")
         assert warned["state_id"] == 5 and "reduced speed" in warned["mission_text"]
-        assert held["state_id"] == 5 and held["velocity"]["linear"] == 0.0 and "obstacle" in held["mission_text"]
+        assert held["state_id"] == 5 and held["velocity"]["linear"] == 0.0 and "in the way" in held["mission_text"]
         # The person is in the base's laser scans (the scene the scanners render), where the truth has them.
         scanners = bases.scanners["mir"]
         at = bases.base_in_world("mir")
@@ -171,12 +171,13 @@ def test_a_human_walking_into_the_path_stops_the_base_and_it_drives_on(capsys):
         on_person = int((np.abs(points - person) < [0.3, 0.2]).all(axis=1).sum())
         print(f"the base's scanners: {on_person} returns on the person at (11.0, 1.5)")
         assert on_person >= 5
+        approach_m = bases.floor_state()["closest_m"]["mir|human/visitor"]  # placing them again measures afresh
         # 2) They walk off: the base drives on by itself and arrives.
         bases.place_human({"name": "visitor", "waypoints": [[11.0, 1.5], [11.0, 4.0]], "speed_m_s": 1.0})
         thread.join(timeout=120)
         assert result["entry"].finished_ok, result
         first = bases.floor_state()
-        gap1 = first["closest_m"]["mir|human/visitor"]
+        gap1 = min(approach_m, first["closest_m"]["mir|human/visitor"])
         # 3) Someone steps out right in front of the base at speed: a protective stop, shown on /status.
         thread, result = floor.drive((8.5, 1.5, math.pi))
         wait_for(lambda: floor.truth()["linear_m_s"] > 0.9 and abs(math.remainder(floor.truth()["heading_rad"] - math.pi, math.tau)) < 0.05,
@@ -194,7 +195,7 @@ def test_a_human_walking_into_the_path_stops_the_base_and_it_drives_on(capsys):
         assert result["entry"].finished_ok, result
         state = bases.floor_state()
         safety = floor.truth()["safety"]
-        print(f"closest the base came to the person: {gap1:.3f} m walking in and standing, "
+        print(f"closest the base came to the person: {gap1:.3f} m walking in, standing and walking off, "
               f"{state['closest_m']['mir|human/visitor']:.3f} m stepping out in front (outline to outline, the truth); "
               f"contacts {state['contacts']}; protective stops {safety['protective_stops']}")
         assert not state["contacts"] and gap1 > 0.0 and state["closest_m"]["mir|human/visitor"] > 0.0
@@ -277,9 +278,13 @@ def test_two_bases_on_crossing_paths_stop_for_each_other_and_both_arrive(tmp_pat
     print(f"\ncrossroads, mir_b from y = {b_start_y:g}: closest {run['gap']:.3f} m between the bases (outline to "
           f"outline, the truth); contacts {run['contacts']}; protective stops mir {run['a_safety']['protective_stops']}, "
           f"mir_b {run['b_safety']['protective_stops']}; re-plans {run['a_safety']['replans']}/{run['b_safety']['replans']}, "
-          f"back-offs {run['a_safety']['backoffs']}/{run['b_safety']['backoffs']}; arrived: "
+          f"back-offs {run['a_safety']['backoffs']}/{run['b_safety']['backoffs']}; stood for the other "
+          f"{run['a_safety']['holds']}/{run['b_safety']['holds']} times; arrived: "
           f"mir {run['a'].state if run['a'] else None}, mir_b {run['b'].state if run['b'] else None}")
     assert not run["contacts"] and run["gap"] > 0.0
+    # they met: one stood for the other (else the paths never crossed in time and nothing was tested)
+    stood = sum(run[k]["holds"] + run[k]["protective_stops"] for k in ("a_safety", "b_safety"))
+    assert stood >= 1, "neither base stood for the other: the crossing was not tested"
     assert run["a"] is not None and run["a"].finished_ok and run["b"] is not None and run["b"].finished_ok
     for end, goal in ((run["a_end"], GOAL), (run["b_end"], (11.0, 0.6))):
         assert math.hypot(end["x_m"] - goal[0], end["y_m"] - goal[1]) < 0.1

@@ -17,7 +17,7 @@ import pytest
 from floorloop.cells.description import DEFAULT_CELL, load_cell
 from floorloop.host.vision.localization import detect_markers, make_detector
 from floorloop.sim_bridge.cameras import renderer as renderer_module
-from floorloop.sim_bridge.cameras.camera_model import RobotView
+from floorloop.sim_bridge.cameras.camera_model import RobotView, square_corners_world
 from floorloop.sim_bridge.cameras.lighting import LightState, Patch
 from floorloop.sim_bridge.cameras.renderer import CameraRenderer
 
@@ -58,17 +58,20 @@ def renderers():
     return CameraRenderer(CELL, SPEC, seed=3), CameraRenderer(CELL, SPEC, seed=3, incremental=False)
 
 
-def test_the_placement_of_every_robot_at_once_is_the_reference_placement(renderers):
+def test_every_robot_is_placed_at_its_pose_in_one_projection(renderers):
+    """Standing robots at one sub-pose (the rolling shutter then moves nothing): each robot's 12 points are
+    its body's floor and top squares and its marker's (camera_model.square_corners_world), projected."""
     incremental, _ = renderers
-    robots = fleet(0.3, moving=True)
-    counts = [1, 2, 3, 5] * 7 + [4, 1]
-    placed = incremental._place_all(robots, counts)
-    one_by_one = [incremental._place(r, n) for r, n in zip(robots, counts)]
-    assert len(placed) == len([p for p in one_by_one if p is not None]) == 30
-    for a, b in zip(placed, one_by_one):
-        assert a.lo == b.lo and a.hi == b.hi
-        np.testing.assert_allclose(a.pixels, b.pixels, atol=1e-9)
-        np.testing.assert_allclose(a.marker.corners_world, b.marker.corners_world, atol=1e-12)
+    robots = fleet(0.0, moving=False)
+    placed = incremental._place_all(robots, [1] * len(robots))
+    assert [p.spec.id for p in placed] == [r.id for r in robots]  # all 30 in view
+    marker_m = CELL.markers.robot_marker_size_m
+    for p, r in zip(placed, robots):
+        world = np.concatenate([square_corners_world(r.x_m, r.y_m, 0.0, r.heading_rad, p.spec.body_size_m),
+                                square_corners_world(r.x_m, r.y_m, p.spec.height_m, r.heading_rad, p.spec.body_size_m),
+                                square_corners_world(r.x_m, r.y_m, p.spec.height_m, r.heading_rad, marker_m)])
+        np.testing.assert_allclose(p.marker.corners_world, world[8:], atol=1e-12)
+        np.testing.assert_allclose(p.pixels[0], incremental.camera.project(world), atol=1e-9)
 
 
 def test_standing_robots_are_the_reference_image_bit_for_bit(renderers):

@@ -89,29 +89,26 @@ def test_the_reach_of_a_robot_covers_every_manoeuvre_within_its_limits():
 
 @pytest.mark.parametrize("name", ["dwa", "dwa_passing"])
 def test_as_the_fleets_filter_dwa_follows_a_route_past_a_parked_robot(name):
-    """The single-robot experiment's case on the default cell: robot 2 from (0.5, 2.5) to target 16 at
-    (5.0, 2.25) while robot 1 stands on target 14 at (1.0, 2.25). The route the controller plans passes the
-    parked robot closer than the 0.40 m DWA once kept, and the robot stood beside it until the mission timed
-    out. Followed here with go_to_target's twists through the planner, in 0.1 s steps: it must arrive, and
-    its centre never comes within 0.2 m of the parked robot's (0.14 m bodies touch at 0.198 m)."""
+    """The single-robot experiment's case on the default cell: robot 2 from its start to target 16 while
+    robot 1 stands on target 14. The route the controller plans passes the parked robot closer than the
+    0.40 m DWA once kept, and the robot stood beside it until the mission timed out. Followed here with the
+    controller's own route following (follow_route) through the planner, in 0.1 s steps: it must arrive,
+    and its centre never comes within 0.2 m of the parked robot's (0.14 m bodies touch at 0.198 m)."""
     import math
 
-    from floorloop.host.fleet.controller import PARKED_ROBOT_HALF_SIZE_M
-    from floorloop.host.fleet.go_to_target import go_to_target
+    from floorloop.host.fleet.controller import follow_route, parked_robot_box
     from floorloop.host.fleet.path_planner import Box, PathPlanner
 
-    settings, parked = FleetSettings(), (1.0, 2.25)
-    half = PARKED_ROBOT_HALF_SIZE_M
-    box = Box(parked[0] - half, parked[1] - half, parked[0] + half, parked[1] + half)
-    pillar = Box(2.0, 1.35, 2.3, 1.65)
-    route = PathPlanner(6.0, 3.0, [pillar, box], settings.planner_clearance_m).plan((0.5, 2.5), (5.0, 2.25))
-    planner = make_local_planner(name, 6.0, 3.0, [pillar], settings.avoidance)
-    x, y, heading, closest, dt = 0.5, 2.5, 0.0, math.inf, 0.1
+    cell, settings = load_cell(DEFAULT_CELL), FleetSettings()
+    start, parked, goal = cell.robots[2], cell.target_positions_m[14], cell.target_positions_m[16]
+    boxes = [Box(o.x_min_m, o.y_min_m, o.x_max_m, o.y_max_m) for o in cell.obstacles]
+    arena = (cell.arena.length_m, cell.arena.width_m)
+    route = PathPlanner(*arena, boxes + [parked_robot_box(parked)], settings.planner_clearance_m).plan(
+        (start.x_m, start.y_m), goal)
+    planner = make_local_planner(name, *arena, boxes, settings.avoidance)
+    x, y, heading, closest, dt = start.x_m, start.y_m, start.heading_rad, math.inf, 0.1
     for step in range(600):
-        while len(route) > 1 and math.dist((x, y), route[0]) < settings.waypoint_reached_m:
-            route.pop(0)
-        gains = settings.gains if len(route) == 1 else replace(settings.gains, braking_per_s=1e3, approach_distance_m=0.0)
-        command = go_to_target(x, y, heading, *route[0], gains)
+        command = follow_route(route, (x, y, heading), settings)
         if command.arrived and len(route) == 1:
             break
         robots = {2: RobotMotion(x, y, heading, command.linear_m_s, command.angular_rad_s),
@@ -120,6 +117,6 @@ def test_as_the_fleets_filter_dwa_follows_a_route_past_a_parked_robot(name):
         heading += w * dt
         x, y = x + v * dt * math.cos(heading), y + v * dt * math.sin(heading)
         closest = min(closest, math.dist((x, y), parked))
-    print(f"{name}: {math.dist((x, y), (5.0, 2.25)) * 1000:.1f} mm from the target after {step * dt:.1f} s; "
+    print(f"{name}: {math.dist((x, y), goal) * 1000:.1f} mm from the target after {step * dt:.1f} s; "
           f"closest to the parked robot {closest:.3f} m")
-    assert math.dist((x, y), (5.0, 2.25)) < 0.01 and closest > 0.2
+    assert math.dist((x, y), goal) < 0.01 and closest > 0.2

@@ -143,17 +143,15 @@ class SafetyFilter:
         cos, sin = np.cos(pose[:, 2]), np.sin(pose[:, 2])
         points = pose[:, :2] + s.look_ahead_m * np.column_stack([cos, sin])
         at = np.flatnonzero(is_driven)  # the driven robots' places in ids
-        twists = np.array([(robots[i].linear_m_s, robots[i].angular_rad_s) for i in driven_ids])
         c, sn = cos[at], sin[at]
-        wanted = np.column_stack([twists[:, 0] * c - twists[:, 1] * s.look_ahead_m * sn,
-                                  twists[:, 0] * sn + twists[:, 1] * s.look_ahead_m * c])
+        # Each look-ahead point's velocity from its robot's twist: the wanted one of a driven robot, the
+        # measured one of an undriven robot (0 for a standing one).
+        twists = np.array([(m.linear_m_s, m.angular_rad_s) for m in motions]).reshape(-1, 2)
+        point_velocity = np.column_stack([twists[:, 0] * cos - twists[:, 1] * s.look_ahead_m * sin,
+                                          twists[:, 0] * sin + twists[:, 1] * s.look_ahead_m * cos])
+        wanted = point_velocity[at]
         preferred = np.array([self._keep_right(i, wanted[k], now_s) for k, i in enumerate(driven_ids)])
-        # Undriven robots' look-ahead point velocities, from their measured twists (0 for standing ones).
-        twist_all = np.array([(m.linear_m_s, m.angular_rad_s) for m in motions]).reshape(-1, 2)
-        moving = np.where(is_driven[:, None], 0.0, np.column_stack(
-            [twist_all[:, 0] * cos - twist_all[:, 1] * s.look_ahead_m * sin,
-             twist_all[:, 0] * sin + twist_all[:, 1] * s.look_ahead_m * cos]))
-        rows = self._constraints(points, is_driven, at, moving)
+        rows = self._constraints(points, is_driven, at, np.where(is_driven[:, None], 0.0, point_velocity))
         u = self._solve(preferred, rows)
         safe_speed, wanted_speed = np.hypot(u[:, 0], u[:, 1]), np.hypot(wanted[:, 0], wanted[:, 1])
         untouched = np.all(np.abs(u - wanted) <= 1e-9 + 1e-5 * np.abs(wanted), axis=1)  # np.allclose's test

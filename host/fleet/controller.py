@@ -34,7 +34,7 @@ from floorloop.host.drivers.errors import Timeout
 from floorloop.host.drivers.robot import RobotDriver, RobotDriverError
 from floorloop.host.fleet.assignment import assign_targets
 from floorloop.host.fleet.collision_avoidance import AvoidanceSettings, RobotMotion
-from floorloop.host.fleet.go_to_target import GoToTargetGains, go_to_target
+from floorloop.host.fleet.go_to_target import Command, GoToTargetGains, go_to_target
 from floorloop.host.fleet.local_planners import make_local_planner
 from floorloop.host.fleet.path_planner import Box, PathPlanner
 from floorloop.host.fleet.tracking import ClockMapping, Pose, RobotTrack, TrackGains
@@ -101,6 +101,24 @@ class TrackedRobot:
     track: RobotTrack
     odometry_clock: ClockMapping = field(default_factory=ClockMapping)
     last_telemetry_s: float | None = None
+
+
+def parked_robot_box(position) -> Box:
+    """A robot that is not moving (its (x, y, ...)), as an obstacle box for the path planner."""
+    x, y, half = position[0], position[1], PARKED_ROBOT_HALF_SIZE_M
+    return Box(x - half, y - half, x + half, y + half)
+
+
+def follow_route(waypoints: list[tuple[float, float]], pose, settings: FleetSettings,
+                 goal_heading_rad: float | None = None, holding: bool = False) -> Command:
+    """go_to_target's twist along a route from pose (x, y, heading): waypoints passed within
+    waypoint_reached_m are dropped from the list; through the others without braking or the fine approach,
+    to the last with them (holding: standing at it already)."""
+    while len(waypoints) > 1 and math.dist(pose[:2], waypoints[0]) < settings.waypoint_reached_m:
+        waypoints.pop(0)
+    if len(waypoints) > 1:
+        return go_to_target(*pose, *waypoints[0], replace(settings.gains, braking_per_s=1e3, approach_distance_m=0.0))
+    return go_to_target(*pose, *waypoints[0], settings.gains, goal_heading_rad, holding)
 
 
 class FleetController:
@@ -288,9 +306,7 @@ class FleetController:
     def _plan(self, robot_id: int, goal: tuple[float, float], moving: set[int]) -> list[tuple[float, float]]:
         """Around obstacles and around the robots that are not moving."""
         poses = self.poses()
-        parked = [Box(p[0] - PARKED_ROBOT_HALF_SIZE_M, p[1] - PARKED_ROBOT_HALF_SIZE_M,
-                      p[0] + PARKED_ROBOT_HALF_SIZE_M, p[1] + PARKED_ROBOT_HALF_SIZE_M)
-                  for i, p in poses.items() if i not in moving and p is not None]
+        parked = [parked_robot_box(p) for i, p in poses.items() if i not in moving and p is not None]
         planner = PathPlanner(self.cell.arena.length_m, self.cell.arena.width_m, self.obstacles + parked,
                               self.settings.planner_clearance_m)
         return planner.plan(poses[robot_id][:2], goal)
@@ -376,18 +392,10 @@ class FleetController:
                 return None
         if pose is None or track.stale(now):
             return None
-        while len(mission.waypoints) > 1 and math.dist(pose[:2], mission.waypoints[0]) < self.settings.waypoint_reached_m:
-            mission.waypoints.pop(0)
-        goal = mission.waypoints[0]
+        command = follow_route(mission.waypoints, pose, self.settings, mission.goal_heading_rad, mission.holding)
         final = len(mission.waypoints) == 1
-        gains = self.settings.gains
-        if not final:  # passing through: no braking, no fine approach
-            gains = replace(gains, braking_per_s=1e3, approach_distance_m=0.0)
         if final:
-            command = go_to_target(*pose, *goal, gains, mission.goal_heading_rad, mission.holding)
             mission.holding = command.arrived
-        else:
-            command = go_to_target(*pose, *goal, gains)
         if not command.arrived or not final:
             mission.state, mission.settling_since_s = "driving", None
             return command.linear_m_s, command.angular_rad_s

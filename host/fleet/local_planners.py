@@ -51,24 +51,35 @@ class LocalPlanner(Protocol):
 
 
 @dataclass
+class TurnRates:
+    """The turn rate of each robot that moves on its own, from its heading a call ago (0 at first sight)."""
+    _seen: dict[int, tuple[float, float]] = field(default_factory=dict)  # id -> (time, heading)
+
+    def update(self, robots: dict[int, RobotMotion], ids, now_s: float) -> dict[int, float]:
+        rates = {}
+        for i in ids:
+            then = self._seen.get(i)
+            rates[i] = (wrap_angle(robots[i].heading_rad - then[1]) / (now_s - then[0])
+                        if then is not None and now_s > then[0] else 0.0)
+            self._seen[i] = (now_s, robots[i].heading_rad)
+        return rates
+
+
+@dataclass
 class BarrierPlanner:
     safety: SafetyFilter
     name: str = "barrier"
-    _last_heading: dict[int, tuple[float, float]] = field(default_factory=dict)  # id -> (time, heading)
+    _turn_rates: TurnRates = field(default_factory=TurnRates)
 
     def filter(self, robots, now_s, goals=None, velocities=None) -> dict[int, Twist]:
         if velocities:
+            moving = [i for i in velocities if i in robots and not robots[i].driven]
+            turning = self._turn_rates.update(robots, moving, now_s)
             robots = dict(robots)
-            for i, (vx, vy) in velocities.items():
-                m = robots.get(i)
-                if m is None or m.driven:
-                    continue
-                last = self._last_heading.get(i)
-                self._last_heading[i] = (now_s, m.heading_rad)
-                turn = (wrap_angle(m.heading_rad - last[1]) / (now_s - last[0])
-                        if last is not None and now_s > last[0] else 0.0)
+            for i in moving:
+                m, (vx, vy) = robots[i], velocities[i]
                 speed = vx * math.cos(m.heading_rad) + vy * math.sin(m.heading_rad)
-                robots[i] = RobotMotion(m.x_m, m.y_m, m.heading_rad, speed, turn, driven=False)
+                robots[i] = RobotMotion(m.x_m, m.y_m, m.heading_rad, speed, turning[i], driven=False)
         return self.safety.filter(robots, now_s)
 
     def __getattr__(self, name: str):  # the filter's own state (stats, keeping_right) stays reachable
@@ -141,17 +152,11 @@ class Dwa:
     name: str = "dwa"
     others: Kinematics | None = None  # the limits of robots that move on their own (None: our own)
     _current: dict[int, Twist] = field(default_factory=dict)
-    _seen: dict[int, tuple[float, float]] = field(default_factory=dict)  # robot: (time, heading) last call
+    _turn_rates: TurnRates = field(default_factory=TurnRates)
 
     def filter(self, robots, now_s, goals=None, velocities=None) -> dict[int, Twist]:
         goals, velocities = goals or {}, velocities or {}
-        turning = {}  # the turn rate of each robot moving on its own, from its heading a call ago
-        for j in velocities:
-            if j in robots:
-                then = self._seen.get(j)
-                if then is not None and now_s > then[0]:
-                    turning[j] = wrap_angle(robots[j].heading_rad - then[1]) / (now_s - then[0])
-                self._seen[j] = (now_s, robots[j].heading_rad)
+        turning = self._turn_rates.update(robots, [j for j in velocities if j in robots], now_s)
         result = {}
         for i, robot in robots.items():
             if not robot.driven:

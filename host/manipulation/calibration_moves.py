@@ -21,6 +21,7 @@ import numpy as np
 from floorloop.cells.description import CellDescription
 from floorloop.cells.sensor_specs import floor_matrix, invert, station_body
 from floorloop.host.drivers.errors import DeviceError
+from floorloop.host.geometry import pose_matrix
 from floorloop.host.vision.board_views import BoardView, board_pose
 from floorloop.host.vision.calibration import CalibrationError
 from floorloop.host.vision.hand_eye import HandEyeCalibration, solve_hand_eye
@@ -114,12 +115,6 @@ def flange_target(camera_to_base: np.ndarray, camera_to_flange: np.ndarray) -> n
 def pose_vector(matrix: np.ndarray) -> list[float]:
     """A UR pose [x, y, z, rx, ry, rz] of a 4x4."""
     return [*map(float, matrix[:3, 3]), *map(float, cv2.Rodrigues(matrix[:3, :3])[0].ravel())]
-
-
-def pose_matrix(pose) -> np.ndarray:
-    matrix = np.eye(4)
-    matrix[:3, :3], matrix[:3, 3] = cv2.Rodrigues(np.asarray(pose[3:6], float))[0], pose[:3]
-    return matrix
 
 
 @dataclass

@@ -13,7 +13,8 @@ import numpy as np
 
 from floorloop.cells import zenoh_keys
 from floorloop.cells.sensor_specs import floor_matrix, invert, station_body, translate
-from floorloop.host.manipulation.calibration_moves import arm_mount, pose_matrix
+from floorloop.host.geometry import pose_matrix
+from floorloop.host.manipulation.calibration_moves import arm_mount
 from floorloop.host.manipulation.cell_frames import arm_base_to_world, flange_pose
 from floorloop.host.manipulation.localise import FRAME_TIMEOUT_S
 from floorloop.host.vision.clouds.detector import Detection, detect

@@ -21,7 +21,7 @@ from floorloop.host.drivers.gripper import RobotiqGripperDriver
 from floorloop.host.drivers.mir import MirClient
 from floorloop.host.drivers.station import ChargerDriver, JobStationDriver, connect_station
 from floorloop.host.drivers.ur import UrDriver
-from floorloop.host.manipulation.calibration_moves import pose_matrix
+from floorloop.host.geometry import pose_matrix
 from floorloop.host.manipulation.cell_frames import flange_pose, reach_problem, station_from_map
 
 VACUUM_OUTPUT, VACUUM_SWITCH_INPUT = 0, 0  # the vacuum module's ejector valve and switch on the tool IO

@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 
 from floorloop.cells.description import CellDescription
 from floorloop.cells.laser_specs import MachineModel, machine_model
+from floorloop.host.geometry import kabsch_2d
 from floorloop.host.vision.clouds.preprocess import to_cloud
 from floorloop.protocol.laser_scans import LaserScan
 
@@ -196,11 +197,11 @@ class Icp:
         for model in candidates:
             outline, normals, tree = self._outline(model)
             fits = [self._fit(local, scanner, outline, normals, tree, start) for start in self._starts(model, local, scanner)]
-            # The best fit; between fits that explain the scan equally well (a view that cannot tell a
-            # box from its half turn), the one nearer the expected pose.
-            score, shift, turn = max(fits, key=lambda f: (round(f[0], 2), -f[1]), default=(0.0, math.inf, math.inf))
-            plausible = shift <= self.max_shift_m and turn <= self.max_turn_rad
-            scores[model.name] = score if plausible else 0.0
+            # The best plausible fit (one that moved the model too far fitted something else); between fits
+            # that explain the scan equally well (a view that cannot tell a box from its half turn), the one
+            # nearer the expected pose.
+            plausible = [f for f in fits if f[1] <= self.max_shift_m and f[2] <= self.max_turn_rad]
+            scores[model.name] = max(plausible, key=lambda f: (round(f[0], 2), -f[1]), default=(0.0,))[0]
         best = max(scores, key=scores.get)
         if scores[best] <= 0.0:
             return Identification(None, scores, "no candidate model fits the scan points near the place", len(local),
@@ -236,23 +237,12 @@ class Icp:
             keep = np.isfinite(distance)
             if keep.sum() < 3:
                 break
-            step, new_translation = _kabsch_2d(outline[index[keep]], scan[keep])
+            step, new_translation = kabsch_2d(outline[index[keep]], scan[keep])
             done = np.abs(new_translation - translation).max() < 1e-4 and np.abs(step - rotation).max() < 1e-5
             rotation, translation = step, new_translation
             if done:
                 break
         return rotation, translation
-
-
-def _kabsch_2d(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The rotation and translation (a proper one, no mirror) that best take source points onto target."""
-    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-    u, _, vt = np.linalg.svd((source - mu_s).T @ (target - mu_t))
-    rotation = vt.T @ u.T
-    if np.linalg.det(rotation) < 0:
-        vt[-1] *= -1
-        rotation = vt.T @ u.T
-    return rotation, mu_t - rotation @ mu_s
 
 
 def _embedded(points_xy: np.ndarray, normals_xy: np.ndarray, voxel_m: float, feature_radius_m: float):
@@ -329,7 +319,7 @@ class GlobalRegistration(Icp):
                 continue
             # A 3D rigid fit of points in a plane may turn the plane over (a mirror in 2D): the proper 2D
             # fit of RANSAC's inliers instead.
-            rotation, translation = _kabsch_2d(np.asarray(model_down.points)[inliers[:, 1], :2],
+            rotation, translation = kabsch_2d(np.asarray(model_down.points)[inliers[:, 1], :2],
                                                np.asarray(scene_down.points)[inliers[:, 0], :2])
             # A box's sides look alike: its features cannot tell its quarter turns apart, so each is tried.
             starts += [(rotation @ np.linalg.matrix_power(quarter, k), translation) for k in range(4)]

@@ -209,8 +209,7 @@ class CameraRenderer:
 
     def _subpose_count(self, robots: Sequence[RobotView]) -> int:
         """Enough sub-poses that the fastest robot's corners move at most SUBPOSE_SPACING_PX between two."""
-        fastest_px = max((self._motion_px(r) for r in robots), default=0.0)
-        return min(MAX_SUBPOSES, 1 + math.ceil(fastest_px / SUBPOSE_SPACING_PX))
+        return _frame_subposes([self._motion_px(r) for r in robots])
 
     def _robot(self, robot_id: int) -> RobotSpec:
         try:
@@ -221,27 +220,8 @@ class CameraRenderer:
     def _place(self, robot: RobotView, subposes: int) -> _Placement | None:
         """The robot's shape at each sub-pose, evenly spread over the exposure, each point where it is
         when its row is exposed; None if out of view."""
-        spec = self._robot(robot.id)
-        marker_m = self.cell.markers.robot_marker_size_m
-        dt_s = self.spec.exposure_s * ((np.arange(subposes) + 0.5) / subposes - 0.5)
-        world = np.concatenate([
-            np.concatenate([square_corners_world(x, y, 0.0, h, spec.body_size_m),
-                            square_corners_world(x, y, spec.height_m, h, spec.body_size_m),
-                            square_corners_world(x, y, spec.height_m, h, marker_m)])
-            for x, y, h in zip(robot.x_m + robot.vx_m_s * dt_s, robot.y_m + robot.vy_m_s * dt_s,
-                               robot.heading_rad + robot.omega_rad_s * dt_s)])
-        if not self.camera.in_view(world).all():
-            return None
-        pixels = self.camera.project(world)
-        if self.spec.readout_s > 0:
-            world, pixels = self._rolling_shutter(robot, world, pixels, dt_s)
-        lo = np.maximum(np.floor(pixels.min(axis=0)).astype(int) - 1, 0)
-        hi = np.minimum(np.ceil(pixels.max(axis=0)).astype(int) + 2, (self.spec.width_px, self.spec.height_px))
-        if (hi <= lo).any():
-            return None
-        middle = slice(12 * (subposes // 2) + 8, 12 * (subposes // 2) + 12)
-        marker = MarkerView(robot.id, world[middle], pixels[middle])
-        return _Placement(spec, marker, pixels.reshape(subposes, 12, 2), tuple(lo), tuple(hi))
+        placed = self._place_all([robot], [subposes])
+        return placed[0] if placed else None
 
     def _draw_incremental(self, frame: np.ndarray, robots: Sequence[RobotView]) -> None:
         """The robots over the scene in frame, each group at its own sub-pose count, unchanged groups
@@ -271,7 +251,7 @@ class CameraRenderer:
     def _subpose_counts(self, robots: Sequence[RobotView]) -> list[int]:
         """Each robot's own sub-pose count (see STILL_PX), at most the frame-wide rule's."""
         motion_px = [self._motion_px(r) for r in robots]
-        most = min(MAX_SUBPOSES, 1 + math.ceil(max(motion_px, default=0.0) / SUBPOSE_SPACING_PX))
+        most = _frame_subposes(motion_px)
         return [1 if px < STILL_PX else min(most, 1 + math.ceil(px / OWN_SUBPOSE_SPACING_PX)) for px in motion_px]
 
     def _motion_px(self, r: RobotView) -> float:
@@ -283,7 +263,7 @@ class CameraRenderer:
         return speed_m_s * self.spec.exposure_s * scale_px_m
 
     def _place_all(self, robots: Sequence[RobotView], counts: Sequence[int]) -> list[_Placement]:
-        """_place for every robot at its count, in one projection: the same points, in the same order."""
+        """The placement (see _place) of every robot in view at its count of sub-poses, in one projection."""
         if not robots:
             return []
         marker_m = self.cell.markers.robot_marker_size_m
@@ -327,7 +307,9 @@ class CameraRenderer:
 
     def _rolling_shutter_all(self, world: np.ndarray, pixels: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                              vx: np.ndarray, vy: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """_rolling_shutter for points of many robots: each point's sub-pose centre and robot's velocity given."""
+        """world (points at their sub-poses' times; cx, cy each point's sub-pose centre, vx, vy, omega its robot's
+        velocity) moved on by the robot's motion to when each point's row is exposed, and their pixels; the
+        row is the moved point's (two rounds)."""
         offsets_x, offsets_y = world[:, 0] - cx, world[:, 1] - cy
         moved = world.copy()
         for _ in range(2):
@@ -335,21 +317,6 @@ class CameraRenderer:
             c, s = np.cos(omega * row_s), np.sin(omega * row_s)
             moved[:, 0] = cx + vx * row_s + c * offsets_x - s * offsets_y
             moved[:, 1] = cy + vy * row_s + s * offsets_x + c * offsets_y
-            pixels = self.camera.project(moved)
-        return moved, pixels
-
-    def _rolling_shutter(self, robot: RobotView, world: np.ndarray, pixels: np.ndarray,
-                         dt_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """world (sub-poses x 12 points, at the sub-poses' times) moved on by the robot's motion to
-        when each point's row is exposed, and their pixels; the row is the moved point's (two rounds)."""
-        centres = np.repeat(np.column_stack([robot.x_m + robot.vx_m_s * dt_s, robot.y_m + robot.vy_m_s * dt_s]), 12, axis=0)
-        offsets = world[:, :2] - centres
-        moved = world.copy()
-        for _ in range(2):
-            row_s = row_offsets_s(pixels[:, 1], self.spec.height_px, self.spec.readout_s)
-            c, s = np.cos(robot.omega_rad_s * row_s), np.sin(robot.omega_rad_s * row_s)
-            moved[:, 0] = centres[:, 0] + robot.vx_m_s * row_s + c * offsets[:, 0] - s * offsets[:, 1]
-            moved[:, 1] = centres[:, 1] + robot.vy_m_s * row_s + s * offsets[:, 0] + c * offsets[:, 1]
             pixels = self.camera.project(moved)
         return moved, pixels
 
@@ -384,3 +351,8 @@ class CameraRenderer:
         bank = int(rng.integers(NOISE_BANK_FRAMES))
         dy, dx = rng.integers(NOISE_BANK_MARGIN_PX + 1, size=2)
         return self._noise_bank[bank, dy:dy + self.spec.height_px, dx:dx + self.spec.width_px]
+
+
+def _frame_subposes(motion_px: list[float]) -> int:
+    """The frame-wide sub-pose count: the fastest robot's corners move at most SUBPOSE_SPACING_PX between two."""
+    return min(MAX_SUBPOSES, 1 + math.ceil(max(motion_px, default=0.0) / SUBPOSE_SPACING_PX))

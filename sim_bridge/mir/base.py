@@ -203,8 +203,12 @@ class MirBase:
         self._rebuild_grid()
 
     def _rebuild_grid(self) -> None:
-        self.grid = OccupancyGrid(self.map.width_m, self.map.height_m, self.map.resolution_m,
-                                  list(self.map.obstacles) + self.extra_obstacles, self.limits.inflation_m)
+        self.grid = self._grid()
+
+    def _grid(self, more: list[Obstacle] = ()) -> OccupancyGrid:
+        """The map's obstacles, the added ones and more, each grown by inflation_m."""
+        return OccupancyGrid(self.map.width_m, self.map.height_m, self.map.resolution_m,
+                             [*self.map.obstacles, *self.extra_obstacles, *more], self.limits.inflation_m)
 
     # --- navigation ---------------------------------------------------------------------------
     def navigate_to(self, x_m: float, y_m: float, heading_rad: float | None, tolerance_m: float = 0.05) -> bool:
@@ -334,10 +338,8 @@ class MirBase:
             if outline is not None:
                 x0, x1, y0, y1 = SafetyFields.bounds(outline, self.safety.spec.replan_margin_m)
                 boxes.append(Obstacle(name, x0, x1, y0, y1))
-        grid = OccupancyGrid(self.map.width_m, self.map.height_m, self.map.resolution_m,
-                             list(self.map.obstacles) + self.extra_obstacles + boxes, self.limits.inflation_m)
         here = self.estimate()
-        waypoints = plan_path(grid, (here.x_m, here.y_m), (self._goal.x_m, self._goal.y_m))
+        waypoints = plan_path(self._grid(boxes), (here.x_m, here.y_m), (self._goal.x_m, self._goal.y_m))
         if waypoints is None:
             return False
         self._goal.waypoints, self._goal.passed = waypoints, (here.x_m, here.y_m)

@@ -55,6 +55,7 @@ class SafetyFields:
         self.blockers: list[str] = []  # what is in the protective field now
         self.held = False  # standing still for what is in the fields (a protective stop, or an obstacle ahead)
         self.held_s = 0.0  # for how long
+        self.holds = 0  # how many times it came to stand for something
         self.holding: list[str] = []  # what holds it
         self.obstacles: list[tuple[str, Polygon]] = []  # the floor's people and other bases (the coupling sets it)
         self.protective_length_m = spec.tolerance_m
@@ -127,7 +128,9 @@ class SafetyFields:
                 room = min(body.distance(self.obstacle(name)) for name in ahead) - spec.standoff_m
                 cap = min(cap, math.sqrt(2.0 * STANDOFF_DECEL_M_S2 * room) if room > STANDOFF_TOLERANCE_M else 0.0)
                 holding = ahead if cap == 0.0 else []
-        self.held = bool(holding) and abs(speed_m_s) < 0.01
+        held = bool(holding) and abs(speed_m_s) < 0.01
+        self.holds += held and not self.held
+        self.held = held
         self.held_s = self.held_s + dt_s if self.held else 0.0
         self.holding = holding
         return cap
@@ -140,18 +143,13 @@ class SafetyFields:
     def state_dict(self) -> dict:
         return {"state": self.state, "protective_length_m": self.protective_length_m,
                 "warning_length_m": self.warning_length_m, "protective_stops": self.protective_stops,
-                "blockers": list(self.blockers), "held": self.held, "held_s": self.held_s, "holding": list(self.holding)}
+                "blockers": list(self.blockers), "held": self.held, "held_s": self.held_s, "holds": self.holds, "holding": list(self.holding)}
 
     @staticmethod
     def bounds(outline: Polygon, margin_m: float) -> tuple[float, float, float, float]:
         """(x_min, x_max, y_min, y_max) of an outline grown by margin_m: the box the planner keeps away from."""
         x0, y0, x1, y1 = outline.bounds
         return x0 - margin_m, x1 + margin_m, y0 - margin_m, y1 + margin_m
-
-
-def polygon_distance_m(a: Polygon, b: Polygon) -> float:
-    """The gap between two outlines (0 when they touch or overlap)."""
-    return float(a.distance(b))
 
 
 def contact(a: Polygon, b: Polygon) -> bool:

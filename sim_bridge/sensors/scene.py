@@ -12,13 +12,13 @@ back faces culled draws them correctly while they do not interpenetrate.
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from floorloop.cells.description import CellDescription
 from floorloop.cells.sensor_specs import ChessboardSpec, Human, floor_matrix
+from floorloop.sim_bridge.geometry import along_legs
 from floorloop.sim_bridge.sensors.lens import cross
 
 BOARD_BLACK, BOARD_WHITE = 0.06, 0.92  # printed board albedo
@@ -174,11 +174,8 @@ class Scene:
         for human, path in self._human_paths:
             legs = np.diff(np.vstack([path, path[:1]]), axis=0)
             lengths = np.hypot(legs[:, 0], legs[:, 1])
-            s = (human.speed_m_s * t_s) % lengths.sum()
-            k = int(np.searchsorted(np.cumsum(lengths), s, side="right"))
-            along = s - (np.cumsum(lengths)[k - 1] if k else 0.0)
-            x, y = path[k] + legs[k] / lengths[k] * along
-            bodies.append(human_body(f"human/{human.name}", human, x, y, math.atan2(legs[k, 1], legs[k, 0])))
+            x, y, heading = along_legs(path, legs, lengths, (human.speed_m_s * t_s) % lengths.sum())
+            bodies.append(human_body(f"human/{human.name}", human, x, y, heading))
         return bodies
 
     def board_to_world(self, name: str, base_to_world: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ the rays fit best win, and the confidence is the rays' (explained x supported).
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,7 +75,8 @@ def soft_count(model: StationModel, pose: FloorPose, points: np.ndarray, band: f
 
 
 COVERAGE_SPACING_M = 0.03
-_surfaces: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+# per model (for as long as it lives) and spacing
+_surfaces: weakref.WeakKeyDictionary[StationModel, dict[float, tuple[np.ndarray, np.ndarray]]] = weakref.WeakKeyDictionary()
 
 
 def coverage(model: StationModel, pose: FloorPose, tree: cKDTree, viewpoint, radius_m: float,
@@ -82,10 +84,10 @@ def coverage(model: StationModel, pose: FloorPose, tree: cKDTree, viewpoint, rad
     """The share of the model's surface facing the camera (sampled every spacing_m) with a cluster point
     within radius_m: a pose that puts surface where the camera saw none (past the station's end, or a bigger
     station) scores low although every cluster point may lie on it."""
-    key = (id(model), spacing_m)
-    if key not in _surfaces:
-        _surfaces[key] = model.surface(spacing_m)
-    local, normals = _surfaces[key]
+    surfaces = _surfaces.setdefault(model, {})
+    if spacing_m not in surfaces:
+        surfaces[spacing_m] = model.surface(spacing_m)
+    local, normals = surfaces[spacing_m]
     matrix = pose.matrix()
     points = local @ matrix[:3, :3].T + matrix[:3, 3]
     to_view = np.asarray(viewpoint, float) - points

@@ -120,13 +120,9 @@ def remove_floor(points: np.ndarray, settings: PipelineSettings, seed: int = 0) 
     return points[height > settings.floor_distance_m]
 
 
-def remove_walls(points: np.ndarray, settings: PipelineSettings, seed: int = 0) -> np.ndarray:
-    """Points off the vertical planes that are longer and taller than anything the cell detects."""
-    return find_walls(points, settings, seed)[0]
-
-
 def find_walls(points: np.ndarray, settings: PipelineSettings, seed: int = 0) -> tuple[np.ndarray, list[np.ndarray]]:
-    """(the points off the walls, the walls' planes (a, b, c, d) with a unit normal)."""
+    """(the points off the walls, the walls' planes (a, b, c, d) with a unit normal): walls are the vertical
+    planes longer and taller than anything the cell detects."""
     planes = []
     o3d.utility.random.seed(seed)
     for _ in range(settings.max_walls):

@@ -18,6 +18,7 @@ directions), a deterministic subsample of those whose direction falls in the clu
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,19 +103,20 @@ def _wrap(angle):
     return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
-_scenes: dict[int, o3d.t.geometry.RaycastingScene] = {}
+# per model, for as long as it lives (an id() key could be a new model's after the old one is gone)
+_scenes: weakref.WeakKeyDictionary[StationModel, o3d.t.geometry.RaycastingScene] = weakref.WeakKeyDictionary()
 
 
 def _scene(model: StationModel) -> o3d.t.geometry.RaycastingScene:
     """The model's boxes as triangles in Open3D's ray-casting scene (Embree), built once per model."""
-    if id(model) not in _scenes:
+    if model not in _scenes:
         scene = o3d.t.geometry.RaycastingScene()
         for box in model.boxes:
             mesh = o3d.geometry.TriangleMesh.create_box(*box.size)
             mesh.translate(np.array(box.centre) - np.array(box.size) / 2)
             scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-        _scenes[id(model)] = scene
-    return _scenes[id(model)]
+        _scenes[model] = scene
+    return _scenes[model]
 
 
 def cast(model: StationModel, poses: list[FloorPose], rays: Rays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

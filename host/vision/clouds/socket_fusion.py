@@ -30,9 +30,9 @@ import cv2
 import numpy as np
 import open3d as o3d
 from scipy import ndimage
-from scipy.spatial.transform import Rotation
 
 from floorloop.cells.workpiece_specs import ConnectorSpec
+from floorloop.host.geometry import kabsch_2d, pose_matrix
 from floorloop.protocol.depth_frames import DepthFrame, points
 
 VOXEL_M = 0.001
@@ -71,10 +71,7 @@ def tcp_matrix(pose: np.ndarray | list[float]) -> np.ndarray:
         raise FusionError(f"a TCP pose is 6 numbers (x y z rx ry rz), not {pose!r}") from None
     if pose.shape != (6,) or not np.all(np.isfinite(pose)):
         raise FusionError(f"a TCP pose is 6 finite numbers (x y z rx ry rz), not {pose!r}")
-    matrix = np.eye(4)
-    matrix[:3, :3] = Rotation.from_rotvec(pose[3:]).as_matrix()
-    matrix[:3, 3] = pose[:3]
-    return matrix
+    return pose_matrix(pose)
 
 
 def view_points(frame: DepthFrame, tcp_pose, camera_in_flange: np.ndarray) -> np.ndarray:
@@ -205,7 +202,7 @@ def _fit(local, plane, evidence, connector: ConnectorSpec, nominal, half_m, empt
                               f"no pins: too few tip points at pin {len(found) + 1}")
         found.append([(cols.mean() + lo[0] + 0.5) * RASTER_M - reach, (rows.mean() + lo[1] + 0.5) * RASTER_M - reach])
     found = np.array(found)
-    rotation, shift = _kabsch_2d(np.column_stack([offsets, np.zeros_like(offsets)]), found)
+    rotation, shift = kabsch_2d(np.column_stack([offsets, np.zeros_like(offsets)]), found)
     fitted = np.column_stack([offsets, np.zeros_like(offsets)]) @ rotation.T + shift
     in_plane = np.eye(4)
     in_plane[:2, :2] = rotation
@@ -250,13 +247,3 @@ def _template(offsets: np.ndarray, half_m: float, yaw: float) -> np.ndarray:
     for x in offsets:
         inside |= (np.abs(along - x) <= half_m) & (np.abs(across) <= half_m)
     return (inside - inside.mean()).astype(np.float32)  # zero mean: rewards the squares, punishes around them
-
-
-def _kabsch_2d(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The rotation (2x2) and shift taking source's xy onto target's in least squares."""
-    a = source[:, :2] - source[:, :2].mean(axis=0)
-    b = target - target.mean(axis=0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rotation = vt.T @ np.diag([1.0, d]) @ u.T
-    return rotation, target.mean(axis=0) - source[:, :2].mean(axis=0) @ rotation.T
