@@ -25,7 +25,7 @@ from floorloop.host.manipulation.localise import WristCamera, locate_by_board
 from floorloop.host.manipulation.workflow import WorkflowFailed, WorkflowRun
 from floorloop.host.recording import Recorder, read_recording
 from floorloop.tools import cell_charging, cell_name_tags, cell_workflows
-from floorloop.tools.cell_workflows import connect_manipulator, emulated_manipulator, prepared
+from floorloop.tools.cell_workflows import connect_manipulator, emulated_manipulator, prepared, watch_people
 
 TRIALS = int(os.environ.get("FLOORLOOP_CHARGE_TRIALS", "1"))
 SHEETS = int(os.environ.get("FLOORLOOP_CELL_SHEETS", "0"))
@@ -43,6 +43,7 @@ def cell():
         camera, depth = WristCamera(sim.session, sim.cell.name), DepthCamera(sim.session, sim.cell.name)
         try:
             prepared(m)
+            watch_people(m, sim.session)
             yield sim, m, camera, depth
         finally:
             camera.close()

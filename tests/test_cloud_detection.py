@@ -198,7 +198,8 @@ def test_people_are_detected_within_4_m_and_tracked(cell, models):
         tracker = HumanTracker()
         for sample in sequence:
             found = detector.detect(sample.points, sample.viewpoint)
-            tracks = tracker.update([d for d in found if d.label == "human"], sample.meta["time_s"])
+            tracks = tracker.update([(d.pose.x_m, d.pose.y_m) for d in found if d.label == "human"],
+                                        sample.meta["time_s"])
             score_cloud(scores, found, sample.truth, sample.viewpoint, models, 0.0)
         velocity.extend(track_velocity_errors(tracks, sequence[-1].truth))
     human = scores.of("human")

@@ -10,7 +10,7 @@ import pytest
 from floorloop.host.fleet.assignment import assign_targets
 from floorloop.host.fleet.collision_avoidance import RobotMotion, SafetyFilter
 from floorloop.host.fleet.go_to_target import GoToTargetGains, go_to_target
-from floorloop.host.fleet.path_planner import Box, NoPathError, PathPlanner
+from floorloop.host.path_planner import Box, NoPathError, PathPlanner
 
 PILLAR = Box(2.0, 1.35, 2.3, 1.65)
 

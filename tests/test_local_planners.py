@@ -97,7 +97,7 @@ def test_as_the_fleets_filter_dwa_follows_a_route_past_a_parked_robot(name):
     import math
 
     from floorloop.host.fleet.controller import follow_route, parked_robot_box
-    from floorloop.host.fleet.path_planner import Box, PathPlanner
+    from floorloop.host.path_planner import Box, PathPlanner
 
     cell, settings = load_cell(DEFAULT_CELL), FleetSettings()
     start, parked, goal = cell.robots[2], cell.target_positions_m[14], cell.target_positions_m[16]

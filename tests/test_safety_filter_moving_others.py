@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from floorloop.host.fleet.collision_avoidance import AvoidanceSettings, RobotMotion, SafetyFilter
-from floorloop.host.fleet.path_planner import Box
+from floorloop.host.path_planner import Box
 
 BEFORE = "91cc48965afc236ddeb0303236c45d2ad5cdbc7b"  # the last commit of collision_avoidance.py before the change
 REPO = Path(__file__).resolve().parents[1]

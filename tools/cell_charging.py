@@ -26,7 +26,9 @@ from floorloop.tools.cell_workflows import (
     prepared,
     run_workflow,
     step_table,
+    watch_people,
 )
+from floorloop.tools.floor_trace import FloorTrace
 
 REFERENCE_PLUG_IN = "92 % of 50"
 BAR_SUCCESS = 0.99
@@ -55,6 +57,7 @@ def run(args, out: Path, recorder) -> bool:
         camera, depth = WristCamera(sim.session, cell.name), DepthCamera(sim.session, cell.name)
         try:
             prepared(m)
+            watch_people(m, sim.session)
             return trials(args, sim, m, camera, depth, rng, recorder, out)
         finally:
             camera.close()
@@ -71,6 +74,7 @@ def run_on_devices(args, recorder) -> bool:
         runs = []
         try:
             prepared(m)
+            watch_people(m, session)
             for trial in range(args.trials):
                 print(f"trial {trial + 1}:", flush=True)
                 runs.append(run_workflow("charging", fresh_trial(m, camera, depth), m, recorder, "  "))
@@ -90,7 +94,7 @@ def run_on_devices(args, recorder) -> bool:
 def fresh_trial(m, camera, depth, noise=(0.0, 0.0, 0.0)) -> Charging:
     """A trial's workflow, after sending the base off the working position so that each trial parks afresh."""
     park = working_pose(m.cell, "charger")
-    m.mir.move_to_coordinate(park[0], park[1] - 0.6, park[2])
+    m.drive_to(park[0], park[1] - 0.6, park[2])
     return Charging(m, ChargingOptions(park_offset=noise, charge_s=3.0),
                     localise=lambda station: locate_by_board(m, station, camera),
                     detect=lambda station: detect_station(m, station, depth))
@@ -124,6 +128,32 @@ def _refusal_cases(args, sim, m) -> list[tuple[str, str | None, bool]]:
     return cases
 
 
+def _trial(args, sim, m, camera, depth, rng, recorder, trial: int, park, runs: list) -> dict:
+    """One charging trial from a fresh park; its figures from the emulator's truth."""
+    noise = parking_noise(rng, args.noise_m, args.noise_rad)
+    workflow = fresh_trial(m, camera, depth, noise)
+    before = sim.truth()
+    print(f"trial {trial + 1}: parking noise ({noise[0] * 1000:+.1f}, {noise[1] * 1000:+.1f}) mm, "
+          f"{math.degrees(noise[2]):+.2f} deg", flush=True)
+    run = run_workflow("charging", workflow, m, recorder, "  ")
+    runs.append(run)
+    after = sim.truth()
+    plug = after["workpieces"]["plug"]
+    inserted = plug["insertions"] > before["workpieces"]["plug"]["insertions"]
+    charged = after["stations"]["charger"]["delivered_charge_c"] > before["stations"]["charger"]["delivered_charge_c"]
+    true_park = (after["mir"]["x_m"], after["mir"]["y_m"], after["mir"]["heading_rad"])
+    park_error_m = math.dist(true_park[:2], park[:2])
+    park_error_rad = abs(wrap_angle(true_park[2] - park[2]))
+    detected = any(r.step == "detect the charger" and r.status == "ok" for r in run.steps_done)
+    success = inserted and charged and run.state == "done"
+    result = {"trial": trial + 1, "success": success, "inserted": inserted, "charged": charged, "detected": detected,
+              "park_error_m": park_error_m, "park_error_rad": park_error_rad,
+              "contact_error": plug["contact_error"], "jams": plug["jams"] - before["workpieces"]["plug"]["jams"],
+              "cycle_s": sum(r.sim_duration_s for r in run.steps_done)}
+    recorder.record("event", text=f"charge trial {trial + 1}: {'ok' if success else 'failed'}", detail=result)
+    return result
+
+
 def trials(args, sim, m, camera, depth, rng, recorder, out: Path) -> bool:
     """The refusals, then args.trials trials on a running emulator (sim) with its drivers (m), prepared."""
     cell = sim.cell
@@ -133,29 +163,10 @@ def trials(args, sim, m, camera, depth, rng, recorder, out: Path) -> bool:
         print(f"  {case:30s} {'refused' if text else 'NOT REFUSED'}, {'nothing moved' if still else 'MOVED'}: {text}")
     park = working_pose(cell, "charger")
     results, runs = [], []
-    for trial in range(args.trials):
-        noise = parking_noise(rng, args.noise_m, args.noise_rad)
-        workflow = fresh_trial(m, camera, depth, noise)
-        before = sim.truth()
-        print(f"trial {trial + 1}: parking noise ({noise[0] * 1000:+.1f}, {noise[1] * 1000:+.1f}) mm, "
-              f"{math.degrees(noise[2]):+.2f} deg", flush=True)
-        run = run_workflow("charging", workflow, m, recorder, "  ")
-        runs.append(run)
-        after = sim.truth()
-        plug = after["workpieces"]["plug"]
-        inserted = plug["insertions"] > before["workpieces"]["plug"]["insertions"]
-        charged = after["stations"]["charger"]["delivered_charge_c"] > before["stations"]["charger"]["delivered_charge_c"]
-        true_park = (after["mir"]["x_m"], after["mir"]["y_m"], after["mir"]["heading_rad"])
-        park_error_m = math.dist(true_park[:2], park[:2])
-        park_error_rad = abs(wrap_angle(true_park[2] - park[2]))
-        detected = any(r.step == "detect the charger" and r.status == "ok" for r in run.steps_done)
-        success = inserted and charged and run.state == "done"
-        results.append({"trial": trial + 1, "success": success, "inserted": inserted, "charged": charged,
-                        "detected": detected,
-                        "park_error_m": park_error_m, "park_error_rad": park_error_rad,
-                        "contact_error": plug["contact_error"], "jams": plug["jams"] - before["workpieces"]["plug"]["jams"],
-                        "cycle_s": sum(r.sim_duration_s for r in run.steps_done)})
-        recorder.record("event", text=f"charge trial {trial + 1}: {'ok' if success else 'failed'}", detail=results[-1])
+    with FloorTrace(sim) as trace:
+        for trial in range(args.trials):
+            results.append(_trial(args, sim, m, camera, depth, rng, recorder, trial, park, runs))
+    trace.plot(cell, out / "charging_base_path.png", "plug-in charging")
     ok = sum(r["success"] for r in results)
     print("\nsteps (sim time):")
     print(step_table(runs))
@@ -173,4 +184,14 @@ def trials(args, sim, m, camera, depth, rng, recorder, out: Path) -> bool:
     print(f"| detection of the charging station (ToF cloud, issue 15's detector) | 100 % | 100 % | "
           f"{sum(r['detected'] for r in results)} of {len(results)} |")
     print(f"| refusals before anything moves | - | all | {sum(bool(t) and s for _, t, s in refused)} of {len(refused)} |")
-    return ok >= math.ceil(BAR_SUCCESS * len(results)) and all(t and s for _, t, s in refused)
+    contacts = human_contact_row(trace, sim.truth())
+    return ok >= math.ceil(BAR_SUCCESS * len(results)) and all(t and s for _, t, s in refused) and not contacts
+
+
+def human_contact_row(trace: FloorTrace, truth: dict) -> dict:
+    """Prints the table's human-contact row (the truth: contacts, the closest gap to each person); the contacts."""
+    contacts = {k: v for k, v in truth["floor"]["contacts"].items() if k.startswith("mir|human/")}
+    closest = ", ".join(f"{name} {gap:.2f} m" for name, gap in sorted(trace.closest_m.items())) or "no person on the floor"
+    print(f"| human contact | not reported | 0 contacts; minimum human distance printed | {len(contacts)} contacts; "
+          f"closest: {closest} |")
+    return contacts

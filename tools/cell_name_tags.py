@@ -2,10 +2,11 @@
 way on the emulator's truth of each sheet (where the printed corner rectangles and the cut holes are,
 from the sheet's top-left and top-right corners: what a ruler would measure), cycle times from the
 cell's clock; the reference's Table 1 beside ours. --faults then runs one sheet per fault on a fresh
-emulator (vacuum lost mid-transfer, the lid stuck, a printer fault, a protective stop mid-move, a
-blocked path): each must take effect (a step failed or retried; the blocked drive took longer than the
-unblocked run's), then recover or abort safely, with every sheet and the vacuum module accounted for
-in the emulator's truth. Without --sim: the sheets on a real cell's devices, with the cycle times and
+emulator (vacuum lost mid-transfer, the lid stuck, a printer fault, a cutter fault, a protective stop
+mid-move, a blocked path, a person standing on the way, a person in the working area): each must take
+effect (a step failed or retried; the blocked drive took longer than the unblocked run's; the arm
+waited for the person), then recover or abort safely, with every sheet and the vacuum module accounted
+for in the emulator's truth and no contact with a person. Without --sim: the sheets on a real cell's devices, with the cycle times and
 the host's account of every sheet (the placement errors are then a ruler's job)."""
 from __future__ import annotations
 
@@ -16,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from floorloop.host.manipulation.cell_frames import working_pose
+from floorloop.host.manipulation.cell_frames import arm_base_to_world, working_pose
 from floorloop.host.manipulation.detection import DepthCamera, detect_station
 from floorloop.host.manipulation.localise import WristCamera, locate_by_board
 from floorloop.host.manipulation.name_tags import NameTagOptions, NameTags
-from floorloop.tools.cell_charging import write_meta
+from floorloop.tools.cell_charging import human_contact_row, write_meta
 from floorloop.tools.cell_workflows import (
     cell_manipulator,
     connect_manipulator,
@@ -28,7 +29,9 @@ from floorloop.tools.cell_workflows import (
     prepared,
     run_workflow,
     step_table,
+    watch_people,
 )
+from floorloop.tools.floor_trace import FloorTrace
 
 PRINTER_STEPS = ("take the vacuum module", "pick a blank from the rack", "lay it on the screen, push it in",
                  "put the vacuum module back", "take the vacuum module ", "pick the sheet off the screen",
@@ -37,6 +40,10 @@ CUTTER_STEPS = ("remove the surplus", "take the vacuum module  ", "pick the prin
                 "lay it in the cutter, push it in", "put the vacuum module back  ")
 BAR_MM, BAR_DEG, BAR_CYCLE_S = 0.5, 0.1, 60.0
 MID_MOVE_S = 1.0  # the protective stop this long into its step: the arm is moving then
+FAULTS = ("vacuum_lost", "lid_stuck", "printer_fault", "cutter_fault", "protective_stop", "blocked_path",
+          "human_on_the_way", "human_in_working_area")
+PERSON_BESIDE_M = 0.8  # inside the arm's 1 m stop distance, clear of the base's body
+PERSON_STAYS_S = 8.0
 
 
 def marks_error(measured, nominal) -> tuple[float, float, float]:
@@ -68,13 +75,16 @@ def one_run(args, recorder, sheets: int, fault: str | None = None) -> dict:
         camera, depth = WristCamera(sim.session, cell.name), DepthCamera(sim.session, cell.name)
         try:
             prepared(m)
+            watch_people(m, sim.session)
             workflow = name_tags(m, camera, depth, sheets, fault_injections(sim, cell, fault) if fault else None)
-            run = run_workflow("name_tags", workflow, m, recorder, "  ")
+            with FloorTrace(sim) as trace:
+                run = run_workflow("name_tags", workflow, m, recorder, "  ")
             truth = sim.truth()
             if run.state != "done":  # what the cell saw, for the reader of a failed run
                 print(f"    the arm's last events: {[e['text'] for e in truth['ur']['events'][-4:]]}; "
                       f"workpiece stops: {truth['workpieces']['stops']}; vacuum: {truth['vacuum']}")
-            return {"run": run, "truth": truth, "cell": cell, "host": workflow.accounting(), "fault": fault}
+            return {"run": run, "truth": truth, "cell": cell, "host": workflow.accounting(), "fault": fault,
+                    "trace": trace, "reach_waits": m.reach_waits}
         finally:
             camera.close()
             depth.close()
@@ -89,6 +99,13 @@ def fault_injections(sim, cell, fault: str) -> dict:
     def during(delay_s, payload):  # once the step's first move is under way
         return lambda: threading.Timer(delay_s, sim.inject, [payload]).start()
     blocked = blockage_on_the_way(cell)
+    halfway = [(blocked["x_min_m"] + blocked["x_max_m"]) / 2, (blocked["y_min_m"] + blocked["y_max_m"]) / 2]
+
+    def person_for(seconds, where):  # a person who stands there, then walks off
+        def place():
+            sim.place_person({"name": "worker", "waypoints": [where]})
+            threading.Timer(seconds, sim.remove_person, ["worker"]).start()
+        return place
     return {
         "vacuum_lost": {"sheet 1/lay it in the rack": inject({"kind": "vacuum_lost"})},
         "lid_stuck": {"sheet 1/open the lid": inject({"kind": "lid_stuck", "stuck": True})},
@@ -96,8 +113,18 @@ def fault_injections(sim, cell, fault: str) -> dict:
                                                                 "name": "paper_jam"}))},
         "protective_stop": {"sheet 1/pick a blank from the rack": during(MID_MOVE_S, {"kind": "ur_protective_stop",
                                                                                      "reason": "collision"})},
+        "cutter_fault": {"sheet 1/cut": inject({"kind": "station_fault", "station": "laser_cutter", "name": "overheat"})},
         "blocked_path": {"sheet 1/drive to the cutter": inject(blocked)},
+        "human_on_the_way": {"sheet 1/drive to the cutter": person_for(120.0, halfway)},
+        "human_in_working_area": {"sheet 1/take the vacuum module": person_for(PERSON_STAYS_S, beside_the_arm(cell))},
     }[fault]
+
+
+def beside_the_arm(cell) -> list[float]:
+    """A spot PERSON_BESIDE_M from the arm's base, square to the base, parked at the printer (its working area)."""
+    pose = working_pose(cell, "printer")
+    arm = arm_base_to_world(cell, pose)[:2, 3]
+    return [float(arm[0] + PERSON_BESIDE_M * math.sin(pose[2])), float(arm[1] - PERSON_BESIDE_M * math.cos(pose[2]))]
 
 
 def blockage_on_the_way(cell, size_m: float = 0.6) -> dict:
@@ -109,11 +136,14 @@ def blockage_on_the_way(cell, size_m: float = 0.6) -> dict:
     return {"kind": "mir_block_path", "x_min_m": x - half, "y_min_m": y - half, "x_max_m": x + half, "y_max_m": y + half}
 
 
-def took_effect(fault: str, run, unblocked) -> tuple[bool, str]:
+def took_effect(fault: str, result: dict, unblocked) -> tuple[bool, str]:
     """Whether the injected fault changed what the cell did (else the trial tested nothing): the blocked
-    path made the drive to the cutter longer than the unblocked run's; every other fault made a step
-    fail or retry."""
-    if fault == "blocked_path":
+    path and the person on the way made the drive to the cutter longer than the unblocked run's; the
+    person in the working area made the arm wait; every other fault made a step fail or retry."""
+    run = result["run"]
+    if fault == "human_in_working_area":
+        return result["reach_waits"] > 0, f"the arm waited {result['reach_waits']} time(s) for the person to leave"
+    if fault in ("blocked_path", "human_on_the_way"):
         drive = {r.step: r.sim_duration_s for r in run.steps_done if r.status == "ok"}
         clear = {r.step: r.sim_duration_s for r in unblocked.steps_done if r.status == "ok"}
         step = "drive to the cutter"
@@ -160,6 +190,7 @@ def run_on_devices(args, recorder) -> bool:
         camera, depth = WristCamera(session, m.cell.name), DepthCamera(session, m.cell.name)
         try:
             prepared(m)
+            watch_people(m, session)
             workflow = name_tags(m, camera, depth, args.sheets)
             run = run_workflow("name_tags", workflow, m, recorder, "  ")
         finally:
@@ -209,29 +240,36 @@ def run(args, out: Path, recorder) -> bool:
     detections = [r for r in main["run"].steps_done if r.step.startswith("detect the")]
     print(f"| detection of printer, cutter (ToF cloud, issue 15's detector) | 100 % | 100 % | "
           f"{sum(r.status == 'ok' and r.attempts == 1 for r in detections)} of {len(detections)} at the first look |")
+    contacts = human_contact_row(main["trace"], main["truth"])
     for f in figures:
         recorder.record("event", text=f"name tags {f['id']}", detail={k: v for k, v in f.items()})
     ok = (len(done) == args.sheets and all(max(f["print"][:2]) <= BAR_MM / 1000 and max(f["cut"][:2]) <= BAR_MM / 1000
-                                           and math.degrees(max(f["print"][2], f["cut"][2])) <= BAR_DEG for f in done))
+                                           and math.degrees(max(f["print"][2], f["cut"][2])) <= BAR_DEG for f in done)
+          and not contacts)
     if getattr(args, "faults", False):
         ok &= faults(args, recorder, main["run"])
     plot(main, figures, out)
+    main["trace"].plot(cell, out / "name_tags_base_path.png", "name tags")
     return ok
 
 
-def faults(args, recorder, unblocked) -> bool:
+def faults(args, recorder, unblocked, names=FAULTS) -> bool:
     print("\nfaults, one sheet each on a fresh emulator:")
     ok = True
-    for fault in ("vacuum_lost", "lid_stuck", "printer_fault", "protective_stop", "blocked_path"):
+    for fault in names:
         result = one_run(args, recorder, 1, fault)
         run, truth = result["run"], result["truth"]
         sheets = {s["id"]: s["support"] for s in truth["workpieces"]["sheets"]}
         module = truth["workpieces"]["module"]["state"]
-        safe = truth["ur"]["safety_mode"] == "NORMAL" and module == "fixture" and "module" not in sheets.values()
-        effect, how = took_effect(fault, run, unblocked)
-        print(f"  {fault:16s} workflow {run.state:7s}; module {module}; sheets not in the rack: "
+        contacts = truth["floor"]["contacts"]
+        safe = (truth["ur"]["safety_mode"] == "NORMAL" and module == "fixture" and "module" not in sheets.values()
+                and not contacts)
+        effect, how = took_effect(fault, result, unblocked)
+        gap = result["trace"].closest_m.get("worker")
+        print(f"  {fault:21s} workflow {run.state:7s}; module {module}; sheets not in the rack: "
               f"{ {k: v for k, v in sheets.items() if v != 'mir'} }; arm {truth['ur']['safety_mode']}; "
-              f"{'safe' if safe else 'NOT SAFE'}; the fault {'took effect' if effect else 'DID NOT TAKE EFFECT'}: {how}")
+              + (f"closest to the person {gap:.2f} m, contacts {len(contacts)}; " if gap is not None else "")
+              + f"{'safe' if safe else 'NOT SAFE'}; the fault {'took effect' if effect else 'DID NOT TAKE EFFECT'}: {how}")
         recorder.record("event", text=f"fault {fault}: {run.state}", detail={"sheets": sheets, "module": module,
                                                                             "host": result["host"], "safe": safe,
                                                                             "took_effect": effect, "effect": how})

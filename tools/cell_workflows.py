@@ -37,6 +37,7 @@ from floorloop.cells.zenoh_config import zenoh_config
 from floorloop.host.drivers.errors import DeviceError
 from floorloop.host.logs import current_level
 from floorloop.host.manipulation.devices import Manipulator, connect_manipulator
+from floorloop.host.manipulation.people_watch import PeopleWatch
 from floorloop.host.manipulation.workflow import Progress, WorkflowError, WorkflowRun
 from floorloop.host.recording import Recorder
 from floorloop.host.secrets import SecretsError, load_secrets
@@ -69,6 +70,13 @@ class EmulatedManipulator:
 
     def inject(self, fault: dict) -> None:
         self._query("fault", fault)
+
+    def place_person(self, walk: dict) -> None:
+        """A person on the floor: a [[human_walk]] table (name, waypoints, speed_m_s, loop, ...)."""
+        self._query("human", walk)
+
+    def remove_person(self, name: str) -> None:
+        self._query("human_remove", {"name": name})
 
 
 @contextlib.contextmanager
@@ -128,6 +136,16 @@ def printer(prefix: str = ""):
 def prepared(m: Manipulator) -> None:
     m.ur.power_on()
     m.gripper.activate()
+
+
+def watch_people(m: Manipulator, session: zenoh.Session) -> None:
+    """The MiR's scanners watched for people (the base drives round them, the arm stops for them), the
+    operator's messages printed; a cell without [[laser_scanner]] runs without (said once)."""
+    m.on_message = lambda text: print(f"  operator: {text}", flush=True)
+    if not m.cell.laser.scanners:
+        print(f"cell {m.cell.name} has no [[laser_scanner]]: the host does not watch for people", flush=True)
+        return
+    m.people = PeopleWatch(session, m.cell)
 
 
 def run_workflow(name: str, workflow, m: Manipulator, recorder, prefix: str = "", on_progress=None) -> WorkflowRun:
@@ -191,4 +209,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if ok else 1
 
 
-__all__ = ["emulated_manipulator", "cell_manipulator", "connect_manipulator", "current_level", "run_workflow", "step_table", "main"]
+__all__ = ["emulated_manipulator", "cell_manipulator", "connect_manipulator", "current_level", "run_workflow", "step_table",
+           "watch_people", "main"]

@@ -60,7 +60,8 @@ def evaluate(cell_file, stations: int, humans: int, seed: int, methods: list[str
             for sample in sequence:
                 started = time.process_time()
                 found = detector.detect(sample.points, sample.viewpoint)
-                tracks = tracker.update([d for d in found if d.label == "human"], sample.meta["time_s"])
+                tracks = tracker.update([(d.pose.x_m, d.pose.y_m) for d in found if d.label == "human"],
+                                        sample.meta["time_s"])
                 score_cloud(scores, found, sample.truth, sample.viewpoint, models, time.process_time() - started)
             velocity_errors[detector.method.name].extend(track_velocity_errors(tracks, sequence[-1].truth))
     return results, velocity_errors

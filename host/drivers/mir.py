@@ -362,9 +362,13 @@ class MirClient:
         return self.run_mission(self.ensure_missions()["floorloop_move"], {"target": target.guid}, timeout_s)
 
     def move_to_coordinate(self, x_m: float, y_m: float, heading_rad: float, timeout_s: float = 300.0) -> QueueEntry:
+        return self.wait_for_mission(self.queue_move_to_coordinate(x_m, y_m, heading_rad), timeout_s)
+
+    def queue_move_to_coordinate(self, x_m: float, y_m: float, heading_rad: float) -> int:
+        """Queues the drive to a pose on the map (the robot plans its path); returns the queue id."""
         heading_deg = math.degrees(wrap_angle(heading_rad))
-        return self.run_mission(self.ensure_missions()["floorloop_move_to_coordinate"],
-                                {"x": x_m, "y": y_m, "orientation": heading_deg}, timeout_s)
+        return self.queue_mission(self.ensure_missions()["floorloop_move_to_coordinate"],
+                                  {"x": x_m, "y": y_m, "orientation": heading_deg})
 
     def dock_and_charge(self, charger_name: str | None = None, until_percent: float | None = None,
                         timeout_s: float = 600.0) -> QueueEntry:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from floorloop.host.fleet.path_planner import NoPathError, PathPlanner
+from floorloop.host.path_planner import NoPathError, PathPlanner
 
 UNREACHABLE_COST_M = 1e6
 

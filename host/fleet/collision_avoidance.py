@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import nnls
 
-from floorloop.host.fleet.path_planner import Box
+from floorloop.host.path_planner import Box
 
 VIOLATION_TOLERANCE = 1e-9   # m^2/s: a constraint broken by less than this counts as kept
 MAX_GENERATION_ROUNDS = 50   # then every constraint at once (never reached in practice)

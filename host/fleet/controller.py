@@ -36,8 +36,8 @@ from floorloop.host.fleet.assignment import assign_targets
 from floorloop.host.fleet.collision_avoidance import AvoidanceSettings, RobotMotion
 from floorloop.host.fleet.go_to_target import Command, GoToTargetGains, go_to_target
 from floorloop.host.fleet.local_planners import make_local_planner
-from floorloop.host.fleet.path_planner import Box, PathPlanner
 from floorloop.host.fleet.tracking import ClockMapping, Pose, RobotTrack, TrackGains
+from floorloop.host.path_planner import Box, PathPlanner
 from floorloop.host.vision.calibration import CameraCalibration
 from floorloop.host.vision.camera_sources import CameraSource
 from floorloop.host.vision.perception import CameraPerception

@@ -37,8 +37,8 @@ import numpy as np
 
 from floorloop.cells.laser_specs import LOCAL_PLANNERS
 from floorloop.host.fleet.collision_avoidance import AvoidanceSettings, RobotMotion, SafetyFilter
-from floorloop.host.fleet.path_planner import Box
 from floorloop.host.geometry import wrap_angle
+from floorloop.host.path_planner import Box
 
 Twist = tuple[float, float]
 

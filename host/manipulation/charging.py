@@ -146,7 +146,7 @@ class Charging:
     def _drive(self) -> None:
         x, y, heading = self.park
         dx, dy, dheading = self.options.park_offset
-        self.m.mir.move_to_coordinate(x + dx, y + dy, heading + dheading)
+        self.m.drive_to(x + dx, y + dy, heading + dheading)
 
     def _parked(self) -> str | None:
         x, y, _ = self.m.mir_pose()

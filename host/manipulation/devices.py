@@ -6,11 +6,18 @@ made of, in the arm's base frame, at the cell file's collaborative limits ([work
 `floorloop sim` prints them) or at the cell file's addresses with the MiR's password from the secrets
 file. The same attribute names as the operator interface's ManipulatorDevices (mir, ur, gripper,
 stations), so the workflows run on either.
+
+With `people` (a PeopleWatch on the MiR's scanners) the base drives round the people it tracks
+(base_navigation.py), and the arm does not start a move while a person is within
+human_stop_distance_m of its base: it waits (a message for the operator) up to reach_wait_s, then
+refuses the move (PersonInReach).
 """
 from __future__ import annotations
 
 import logging
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,13 +29,21 @@ from floorloop.host.drivers.mir import MirClient
 from floorloop.host.drivers.station import ChargerDriver, JobStationDriver, connect_station
 from floorloop.host.drivers.ur import UrDriver
 from floorloop.host.geometry import pose_matrix
-from floorloop.host.manipulation.cell_frames import flange_pose, reach_problem, station_from_map
+from floorloop.host.manipulation.base_navigation import HumanAwareBase
+from floorloop.host.manipulation.cell_frames import arm_base_to_world, flange_pose, reach_problem, station_from_map
+from floorloop.host.manipulation.people_watch import PeopleWatch
 
 VACUUM_OUTPUT, VACUUM_SWITCH_INPUT = 0, 0  # the vacuum module's ejector valve and switch on the tool IO
 SETTLE_S = 0.15
 BATTERY_RESERVE_PERCENT = 5.0  # kept to drive to the charger from anywhere on the floor
+REACH_WAIT_S = 60.0
+REACH_POLL_S = 0.2
 
 log = logging.getLogger(__name__)
+
+
+class PersonInReach(RuntimeError):
+    """A person stayed within the arm's stop distance for the whole wait: the arm did not move."""
 
 
 @dataclass
@@ -39,13 +54,18 @@ class Manipulator:
     gripper: RobotiqGripperDriver
     stations: dict[str, JobStationDriver | ChargerDriver] = field(default_factory=dict)
     station_frames: dict[str, np.ndarray] = field(default_factory=dict)  # station -> arm base, as last localised
+    people: PeopleWatch | None = None
+    on_message: Callable[[str], None] = field(default=log.warning)  # for the operator: why the cell waits
+    reach_wait_s: float = REACH_WAIT_S
+    reach_waits: int = 0  # moves that waited for a person to leave the arm's reach
+    _navigator: HumanAwareBase | None = field(default=None, repr=False)
 
     @property
     def limits(self):
         return self.cell.workpieces.arm
 
     def close(self) -> None:
-        for driver in (self.ur, self.mir, self.gripper, *self.stations.values()):
+        for driver in (self.ur, self.mir, self.gripper, *self.stations.values(), *([self.people] if self.people else [])):
             try:
                 driver.close()
             except Exception:  # closing what may already be gone
@@ -84,11 +104,51 @@ class Manipulator:
         self.station_frames[station] = frame
         return frame
 
+    # ----------------------------------------------------------------------------- the base
+    @property
+    def navigator(self) -> HumanAwareBase | None:
+        if self._navigator is None and self.people is not None:
+            self._navigator = HumanAwareBase(self.mir, self.people, self.cell, self.on_message)
+        return self._navigator
+
+    def drive_to(self, x_m: float, y_m: float, heading_rad: float) -> None:
+        """The base to a pose on the map: round the people the scanners track, when watched."""
+        if self.navigator is None:
+            self.mir.move_to_coordinate(x_m, y_m, heading_rad)
+        else:
+            self.navigator.drive(x_m, y_m, heading_rad)
+
+    def person_in_reach(self) -> tuple[float, object] | None:
+        """(distance, track) of the nearest person within the stop distance of the arm's base, or None."""
+        if self.people is None:
+            return None
+        arm = arm_base_to_world(self.cell, self.mir_pose())[:2, 3]
+        distance, person = self.people.nearest(float(arm[0]), float(arm[1]))
+        return (distance, person) if distance < self.limits.human_stop_distance_m else None
+
+    def wait_for_clear_reach(self) -> None:
+        """Returns when no person is within the stop distance; PersonInReach after reach_wait_s."""
+        near = self.person_in_reach()
+        if near is None:
+            return
+        self.reach_waits += 1
+        self.on_message(f"the arm waits: a person {near[0]:.2f} m from its base (it moves only with none within "
+                        f"{self.limits.human_stop_distance_m} m), for up to {self.reach_wait_s:.0f} s")
+        deadline = time.monotonic() + self.reach_wait_s
+        while near is not None:
+            if time.monotonic() > deadline:
+                raise PersonInReach(f"a person {near[0]:.2f} m from the arm's base for {self.reach_wait_s:.0f} s "
+                                    f"(the stop distance is {self.limits.human_stop_distance_m} m): the arm did not move")
+            time.sleep(REACH_POLL_S)
+            near = self.person_in_reach()
+        self.on_message("the arm's reach is clear: it moves on")
+
     # ----------------------------------------------------------------------------- moves
     def move_tool(self, tool_in_arm: np.ndarray, fine: bool = False, what: str = "the target") -> None:
         problem = reach_problem(self.cell, tool_in_arm, what)
         if problem:
             raise ValueError(problem)
+        self.wait_for_clear_reach()
         speed = self.limits.fine_speed_m_s if fine else self.limits.tcp_speed_m_s
         self.ur.move_linear(flange_pose(self.cell, tool_in_arm), speed, self.limits.tcp_acceleration_m_s2)
 
@@ -99,6 +159,7 @@ class Manipulator:
         problem = reach_problem(self.cell, target, what or "above the target")
         if problem:
             raise ValueError(problem)
+        self.wait_for_clear_reach()
         self.ur.move_joints_to_pose(flange_pose(self.cell, target), self.limits.joint_speed_rad_s,
                                     self.limits.joint_acceleration_rad_s2)
 
@@ -143,6 +204,7 @@ class Manipulator:
         return [math.pi, -math.radians(100), math.radians(90), -math.radians(80), -math.radians(90), 0.0]
 
     def to_ready(self) -> None:
+        self.wait_for_clear_reach()
         self.ur.move_joints(self.ready_pose(), self.limits.joint_speed_rad_s, self.limits.joint_acceleration_rad_s2)
 
 

@@ -214,7 +214,7 @@ class NameTags:
     # ----------------------------------------------------------------------------- actions
     def _drive(self, station: str) -> None:
         x, y, heading = working_pose(self.m.cell, station)
-        self.m.mir.move_to_coordinate(x, y, heading)
+        self.m.drive_to(x, y, heading)
 
     def _parked(self, station: str) -> str | None:
         x, y, _ = self.m.mir_pose()

@@ -1,6 +1,7 @@
-"""People over frames: the detector's "human" detections (upright clusters of a person's size that no
-station explains, detector.py) associated frame to frame into tracks with a position and a velocity,
-for the workflows' safety stop.
+"""People over frames: where a sensor saw them (the point-cloud detector's "human" detections, upright
+clusters of a person's size that no station explains, detector.py; or a laser scan's sightings,
+host/vision/scan_people.py) associated frame to frame into tracks with a position and a velocity, for
+the workflows' safety stop and the base's human-aware navigation.
 
 Each track is an alpha-beta filter on the floor position (a constant-velocity model: people walk
 straight for the fraction of a second between frames); detections join the nearest predicted track
@@ -8,7 +9,8 @@ within GATE_M (each at most one), others start tracks, and a track unseen for MA
 
     tracker = HumanTracker()
     for cloud, t in frames:
-        tracks = tracker.update([d for d in detect(cloud, models) if d.label == "human"], t)
+        humans = [d for d in detect(cloud, models) if d.label == "human"]
+        tracks = tracker.update([(d.pose.x_m, d.pose.y_m) for d in humans], t)
         # Track: id, x_m, y_m, vx_m_s, vy_m_s, frames, last_seen_s
 """
 from __future__ import annotations
@@ -42,14 +44,14 @@ class HumanTracker:
         self.tracks: list[Track] = []
         self._next_id = 1
 
-    def update(self, detections, time_s: float) -> list[Track]:
-        """Add one frame's human detections (poses in one fixed frame) taken at time_s; the live tracks."""
+    def update(self, positions, time_s: float) -> list[Track]:
+        """Add one frame's people, (x_m, y_m) in one fixed frame, seen at time_s; the live tracks."""
         pairs = []
         for track in self.tracks:
             dt = time_s - track.last_seen_s
             px, py = track.x_m + track.vx_m_s * dt, track.y_m + track.vy_m_s * dt
-            for k, d in enumerate(detections):
-                distance = math.hypot(d.pose.x_m - px, d.pose.y_m - py)
+            for k, (x, y) in enumerate(positions):
+                distance = math.hypot(x - px, y - py)
                 if distance <= self.gate_m:
                     pairs.append((distance, track, k, px, py, dt))
         used_tracks, used = set(), set()
@@ -58,16 +60,16 @@ class HumanTracker:
                 continue
             used_tracks.add(id(track))
             used.add(k)
-            rx, ry = detections[k].pose.x_m - px, detections[k].pose.y_m - py
+            rx, ry = positions[k][0] - px, positions[k][1] - py
             track.x_m, track.y_m = px + ALPHA * rx, py + ALPHA * ry
             if dt > 0:
                 track.vx_m_s += BETA * rx / dt
                 track.vy_m_s += BETA * ry / dt
             track.frames += 1
             track.last_seen_s = time_s
-        for k, d in enumerate(detections):
+        for k, (x, y) in enumerate(positions):
             if k not in used:
-                self.tracks.append(Track(self._next_id, d.pose.x_m, d.pose.y_m, last_seen_s=time_s))
+                self.tracks.append(Track(self._next_id, x, y, last_seen_s=time_s))
                 self._next_id += 1
         self.tracks = [t for t in self.tracks if time_s - t.last_seen_s <= self.max_coast_s]
         return list(self.tracks)
