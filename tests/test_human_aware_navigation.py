@@ -14,6 +14,7 @@ from floorloop.cells import zenoh_keys
 from floorloop.cells.description import DEFAULT_CELL, load_cell
 from floorloop.host.manipulation.base_navigation import (
     BASE_CLEARANCE_M,
+    KEEP_CLOSE_M,
     KEEP_M,
     PERSON_RADIUS_M,
     HumanAwareBase,
@@ -87,6 +88,11 @@ def test_the_route_keeps_its_distance_from_standing_and_walking_people():
     ahead = _clearance_along(route, START[:2], np.array([10.5, 0.6 + 1.5]))
     print(f"route round a person walking up at 1 m/s from (10.5, 0.6): {route}; from where they are in 1.5 s {ahead:.3f} m")
     assert ahead >= PERSON_RADIUS_M + KEEP_M + BASE_CLEARANCE_M - 1e-6
+    beside_goal = np.array([12.5, 2.6])  # 1.1 m from the goal: the base goes in at the closer distance
+    route = HumanAwareBase(None, _Seen(Track(5, *beside_goal)), cell).plan(START[:2], AISLE_GOAL[:2])
+    near = _clearance_along(route, START[:2], beside_goal)
+    print(f"route to the goal past a person 1.1 m from it: {route}; closest centre to centre {near:.3f} m")
+    assert near >= PERSON_RADIUS_M + KEEP_CLOSE_M + BASE_CLEARANCE_M - 1e-6
     with pytest.raises(NoPathError, match="from the goal"):
         HumanAwareBase(None, _Seen(Track(3, *AISLE_GOAL[:2])), cell).plan(START[:2], AISLE_GOAL[:2])
     with pytest.raises(NoPathError, match="from the base"):

@@ -65,10 +65,11 @@ class FloorTrace:
         if self.base:
             xs, ys = zip(*self.base)
             ax.plot(xs, ys, "-", color="tab:blue", linewidth=1.5, label="the base (truth)")
-        for name, points in self.people.items():
+        for k, (name, points) in enumerate(self.people.items()):
             xs, ys = zip(*points)
             gap = self.closest_m.get(name)
-            ax.plot(xs, ys, ".", markersize=3, label=f"{name}" + (f": closest {gap:.2f} m" if gap is not None else ""))
+            label = name + (f": closest {gap:.2f} m" if gap is not None else "")
+            ax.plot(xs, ys, ".", color=f"C{k + 1}", markersize=3, label=label)
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")

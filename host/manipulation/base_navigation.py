@@ -7,11 +7,11 @@ no route exists the base waits, with a message for the operator, until one does 
 The route: host/path_planner.py's shortest path among boxes, grown by the base's clearance: the
 MiR map's obstacles (but one that holds the goal or the start: a working position close to a station
 is the MiR's own last leg), and per person a box round where they are and where they walk in the
-next LOOK_AHEAD_S, PERSON_RADIUS_M + KEEP_M from their centre (KEEP_CLOSE_M for a person the base
-is already that close to: it plans its way out at the closer distance; closer still, it waits). A
-route is given up under way only for a person KEEP_CLOSE_M from it, so a route planned a moment ago
-is not given up for the same person's measurement noise (the centre of the returns on a person moves
-as the base sees them from another side).
+next LOOK_AHEAD_S, PERSON_RADIUS_M + KEEP_M from their centre; KEEP_CLOSE_M for a person that close
+to the start or the goal (the base plans its way out, or in, at the closer distance; closer still, it
+waits). A route is given up under way only for a person GIVE_UP_KEEP_M from it, less than any route is
+planned with, so a route planned a moment ago is not given up for the same person's measurement noise
+(the centre of the returns on a person moves as the base sees them from another side).
 """
 from __future__ import annotations
 
@@ -30,7 +30,8 @@ from floorloop.host.vision.clouds.humans import Track
 BASE_CLEARANCE_M = 0.35  # the MiR's inscribed radius (0.29 m) and a margin, as its own planner inflates
 PERSON_RADIUS_M = 0.3  # a track's centre (of the returns on the person's near side) to their far outline
 KEEP_M = 0.6  # room between a person and the base's clearance circle, planned with
-KEEP_CLOSE_M = 0.1
+KEEP_CLOSE_M = 0.2
+GIVE_UP_KEEP_M = 0.0  # the person's radius touches the base's clearance circle
 LOOK_AHEAD_S = 1.5
 WALKING_M_S, MAX_WALK_M_S = 0.25, 2.0
 CHECK_PERIOD_S = 0.25
@@ -75,15 +76,13 @@ class HumanAwareBase:
         boxes = []
         for person in people:
             box = person_box(person, keep_m)
-            if box.grown(BASE_CLEARANCE_M).contains(*goal):
-                walking = f", walking at {person.speed_m_s:.1f} m/s" if person.speed_m_s >= WALKING_M_S else ""
-                raise NoPathError(f"a person at ({person.x_m:.1f}, {person.y_m:.1f}) m, "
-                                  f"{math.dist(goal, (person.x_m, person.y_m)):.2f} m from the goal{walking}")
-            if box.grown(BASE_CLEARANCE_M).contains(*start):
+            if box.grown(BASE_CLEARANCE_M).contains(*goal) or box.grown(BASE_CLEARANCE_M).contains(*start):
                 box = person_box(person, KEEP_CLOSE_M)
-                if box.grown(BASE_CLEARANCE_M).contains(*start):
-                    raise NoPathError(f"a person at ({person.x_m:.1f}, {person.y_m:.1f}) m is "
-                                      f"{math.dist(start, (person.x_m, person.y_m)):.2f} m from the base")
+            for point, what in ((goal, "the goal"), (start, "the base")):
+                if box.grown(BASE_CLEARANCE_M).contains(*point):
+                    walking = f", walking at {person.speed_m_s:.1f} m/s" if person.speed_m_s >= WALKING_M_S else ""
+                    raise NoPathError(f"a person at ({person.x_m:.1f}, {person.y_m:.1f}) m, "
+                                      f"{math.dist(point, (person.x_m, person.y_m)):.2f} m from {what}{walking}")
             boxes.append(box)
         planner = PathPlanner(self.cell.mir.map.width_m, self.cell.mir.map.height_m, free + boxes, BASE_CLEARANCE_M)
         try:
@@ -100,7 +99,7 @@ class HumanAwareBase:
         does not count: the base is leaving it, and its safety fields guard that range), or None."""
         line = [position, *rest]
         for person in self.people.people():
-            box = person_box(person, KEEP_CLOSE_M).grown(BASE_CLEARANCE_M)
+            box = person_box(person, GIVE_UP_KEEP_M).grown(BASE_CLEARANCE_M)
             if box.contains(*position):
                 continue
             if any(box.crosses(a, b) or box.contains(*b) for a, b in zip(line, line[1:])):
