@@ -93,6 +93,11 @@ def test_the_route_keeps_its_distance_from_standing_and_walking_people():
     near = _clearance_along(route, START[:2], beside_goal)
     print(f"route to the goal past a person 1.1 m from it: {route}; closest centre to centre {near:.3f} m")
     assert near >= PERSON_RADIUS_M + KEEP_CLOSE_M + BASE_CLEARANCE_M - 1e-6
+    beside_base = np.array([START[0], START[1] + 0.8])  # closer than any keep: it drives off, never nearer
+    route = HumanAwareBase(None, _Seen(Track(6, *beside_base)), cell).plan(START[:2], (START[0], 6.0))
+    off = _clearance_along(route, START[:2], beside_base)
+    print(f"route away past a person 0.8 m beside the base: {route}; closest centre to centre {off:.3f} m")
+    assert off >= 0.8 - 0.002
     with pytest.raises(NoPathError, match="from the goal"):
         HumanAwareBase(None, _Seen(Track(3, *AISLE_GOAL[:2])), cell).plan(START[:2], AISLE_GOAL[:2])
     with pytest.raises(NoPathError, match="from the base"):

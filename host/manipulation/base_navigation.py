@@ -5,11 +5,11 @@ the route cancels the leg under way and the route is planned afresh from where t
 no route exists the base waits, with a message for the operator, until one does or wait_timeout_s.
 
 The route: host/path_planner.py's shortest path among boxes, grown by the base's clearance: the
-MiR map's obstacles (but one that holds the goal or the start: a working position close to a station
-is the MiR's own last leg), and per person a box round where they are and where they walk in the
+MiR map's obstacles and walls, a grid cell wider (but one that holds the goal or the start: a working
+position close to a station is the MiR's own last leg), and per person a box round where they are and where they walk in the
 next LOOK_AHEAD_S, PERSON_RADIUS_M + KEEP_M from their centre; KEEP_CLOSE_M for a person that close
-to the start or the goal (the base plans its way out, or in, at the closer distance; closer still, it
-waits). A route is given up under way only for a person GIVE_UP_KEEP_M from it, less than any route is
+to the start or the goal; a person closer to the start is left at the room the base has; one closer to
+the goal, or touching the base's clearance, makes it wait. A route is given up under way only for a person GIVE_UP_KEEP_M from it, less than any route is
 planned with, so a route planned a moment ago is not given up for the same person's measurement noise
 (the centre of the returns on a person moves as the base sees them from another side).
 """
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from floorloop.cells.description import CellDescription
 from floorloop.host.drivers.mir import MirClient
 from floorloop.host.manipulation.people_watch import PeopleWatch
-from floorloop.host.path_planner import Box, NoPathError, PathPlanner
+from floorloop.host.path_planner import CORNER_PUSH_M, Box, NoPathError, PathPlanner
 from floorloop.host.vision.clouds.humans import Track
 
 BASE_CLEARANCE_M = 0.35  # the MiR's inscribed radius (0.29 m) and a margin, as its own planner inflates
@@ -73,17 +73,7 @@ class HumanAwareBase:
         free = [box for box in self._map_boxes() if not (box.grown(BASE_CLEARANCE_M).contains(*goal)
                                                         or box.grown(BASE_CLEARANCE_M).contains(*start))]
         people = self.people.people()
-        boxes = []
-        for person in people:
-            box = person_box(person, keep_m)
-            if box.grown(BASE_CLEARANCE_M).contains(*goal) or box.grown(BASE_CLEARANCE_M).contains(*start):
-                box = person_box(person, KEEP_CLOSE_M)
-            for point, what in ((goal, "the goal"), (start, "the base")):
-                if box.grown(BASE_CLEARANCE_M).contains(*point):
-                    walking = f", walking at {person.speed_m_s:.1f} m/s" if person.speed_m_s >= WALKING_M_S else ""
-                    raise NoPathError(f"a person at ({person.x_m:.1f}, {person.y_m:.1f}) m, "
-                                      f"{math.dist(point, (person.x_m, person.y_m)):.2f} m from {what}{walking}")
-            boxes.append(box)
+        boxes = [person_box(person, self._keep_for(person, start, goal, keep_m)) for person in people]
         planner = PathPlanner(self.cell.mir.map.width_m, self.cell.mir.map.height_m, free + boxes, BASE_CLEARANCE_M)
         try:
             return planner.plan(start, goal)
@@ -91,8 +81,36 @@ class HumanAwareBase:
             near = ", ".join(f"({p.x_m:.1f}, {p.y_m:.1f}) m" for p in people) or "none seen"
             raise NoPathError(f"{exc}; people at {near}") from None
 
+    @staticmethod
+    def _keep_for(person: Track, start: Point, goal: Point, keep_m: float) -> float:
+        """The room to keep from this person: keep_m, KEEP_CLOSE_M near the start or the goal, and beside
+        the base the room it has (it leaves them at that); NoPathError when they are on the goal or
+        touching the base's clearance."""
+        core = person_box(person, -PERSON_RADIUS_M)  # where they are and walk to, without their size
+
+        def room(p: Point) -> float:
+            outside = max(core.x_min_m - p[0], p[0] - core.x_max_m, core.y_min_m - p[1], p[1] - core.y_max_m)
+            return outside - PERSON_RADIUS_M - BASE_CLEARANCE_M
+
+        keep = keep_m if min(room(start), room(goal)) > keep_m else KEEP_CLOSE_M
+        if room(start) <= keep:
+            keep = room(start) - CORNER_PUSH_M
+        for point, what in ((goal, "the goal"), (start, "the base")):
+            if room(point) <= max(keep, 0.0):
+                walking = f", walking at {person.speed_m_s:.1f} m/s" if person.speed_m_s >= WALKING_M_S else ""
+                raise NoPathError(f"a person at ({person.x_m:.1f}, {person.y_m:.1f}) m, "
+                                  f"{math.dist(point, (person.x_m, person.y_m)):.2f} m from {what}{walking}")
+        return keep
+
     def _map_boxes(self) -> list[Box]:
-        return [Box(o.x_min_m, o.y_min_m, o.x_max_m, o.y_max_m) for o in self.cell.mir.map.obstacles]
+        """The map's obstacles and a strip along its walls, a grid cell wider: the MiR plans on a grid
+        whose cells are blocked by their centres, so a waypoint closer than a cell to its inflation
+        may be one it cannot plan to."""
+        m = self.cell.mir.map
+        cell = m.resolution_m
+        walls = [Box(0.0, 0.0, m.width_m, cell), Box(0.0, m.height_m - cell, m.width_m, m.height_m),
+                 Box(0.0, 0.0, cell, m.height_m), Box(m.width_m - cell, 0.0, m.width_m, m.height_m)]
+        return walls + [Box(o.x_min_m, o.y_min_m, o.x_max_m, o.y_max_m).grown(cell) for o in m.obstacles]
 
     def blocked(self, position: Point, rest: Sequence[Point]) -> Track | None:
         """The person close to the rest of the route from position (one whose box the base is already in
