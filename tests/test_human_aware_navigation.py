@@ -51,6 +51,10 @@ def test_people_are_the_returns_the_cell_file_does_not_explain():
     found = people_in_points(np.vstack([wall, printer, crate, person_outline(10.5, 1.5)]), floor)
     print(f"sightings: {found}")
     assert len(found) == 1 and math.dist((found[0].x_m, found[0].y_m), (10.5, 1.5)) < 0.2
+    legs = np.vstack([np.column_stack([np.linspace(9.0, 9.1, 6), np.full(6, 5.0)]),
+                      np.column_stack([np.linspace(9.35, 9.45, 6), np.full(6, 5.0)])])  # 0.25 m apart: one person
+    one = people_in_points(legs, floor)
+    assert len(one) == 1 and one[0].points == 12 and abs(one[0].x_m - 9.225) < 0.01
     assert people_in_points(np.empty((0, 2)), floor) == []
     assert people_in_points(np.full((10, 2), np.nan), floor) == []
     assert people_in_points(np.vstack([np.full((5, 2), np.inf), person_outline(9, 5)]), floor)[0].points > 10

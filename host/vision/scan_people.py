@@ -29,6 +29,7 @@ MAPPED_WITHIN_M = 0.1  # a return this close to the cell file's geometry is that
 LINK_M = 0.15  # returns closer than this belong to one thing (a leg's width, the beam spacing at 5 m)
 MIN_POINTS = 3
 MIN_PERSON_M, MAX_PERSON_M = 0.05, 0.9  # across: one leg seen edge on, to a person's shoulders seen at a slant
+ONE_PERSON_M = 0.5  # sightings whose centres are closer are one person (two legs, two sides)
 
 
 @dataclass(frozen=True)
@@ -76,26 +77,35 @@ class FloorMap:
         return mapped
 
 
-def clusters(points_xy: np.ndarray, link_m: float = LINK_M) -> list[np.ndarray]:
-    """The points in groups whose members are chained by gaps under link_m (single linkage)."""
+def clusters(points_xy: np.ndarray, link_m: float = LINK_M, dims: int = 2) -> list[np.ndarray]:
+    """The rows in groups whose members are chained by gaps under link_m (single linkage) in their first
+    dims columns (the others ride along)."""
     if len(points_xy) == 0:
         return []
-    pairs = cKDTree(points_xy).query_pairs(link_m, output_type="ndarray")
+    pairs = cKDTree(points_xy[:, :dims]).query_pairs(link_m, output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points_xy),) * 2)
     count, labels = connected_components(graph, directed=False)
     return [points_xy[labels == k] for k in range(count)]
 
 
 def people_in_points(points_xy: np.ndarray, floor: FloorMap) -> list[Sighting]:
-    """Sightings among floor points (the world frame): unexplained clusters of a person's size."""
+    """Sightings among floor points (the world frame): unexplained clusters of a person's size; those
+    within ONE_PERSON_M of each other are one sighting (a person's sides seen apart, or two legs), so
+    that one person is one track."""
     points_xy = np.asarray(points_xy, float).reshape(-1, 2)
     points_xy = points_xy[np.isfinite(points_xy).all(axis=1)]
-    found = []
+    parts = []
     for group in clusters(points_xy[~floor.explains(points_xy)]):
-        if len(group) < MIN_POINTS:
-            continue
-        extent = float(np.hypot(*(group.max(axis=0) - group.min(axis=0))))
-        if MIN_PERSON_M <= extent <= MAX_PERSON_M:
-            centre = group.mean(axis=0)
-            found.append(Sighting(float(centre[0]), float(centre[1]), extent, len(group)))
+        extent = float(np.hypot(*(group.max(axis=0) - group.min(axis=0)))) if len(group) else 0.0
+        if len(group) >= MIN_POINTS and MIN_PERSON_M <= extent <= MAX_PERSON_M:
+            parts.append(group)
+    if not parts:
+        return []
+    centres = np.array([part.mean(axis=0) for part in parts])
+    found = []
+    for members in clusters(np.column_stack([centres, np.arange(len(parts))]), ONE_PERSON_M, dims=2):
+        group = np.vstack([parts[int(k)] for k in members[:, 2]])
+        centre = group.mean(axis=0)
+        found.append(Sighting(float(centre[0]), float(centre[1]),
+                              float(np.hypot(*(group.max(axis=0) - group.min(axis=0)))), len(group)))
     return found
