@@ -15,6 +15,7 @@ here, so that a publisher and its subscribers cannot disagree on a spelling.
     floorloop/<cell>/sim/manipulator/state          JSON state of the MiR, UR5e, gripper, vacuum tool and stations
     floorloop/<cell>/sim/manipulator/control/<verb> queryable: fault (payload: ManipulatorCell.inject_fault) | state
         | human (payload: a [[human_walk]] table as JSON, cells/human_specs.py) | human_remove (payload {"name": ...})
+        | floor_afresh (the floor's closest gaps measured from now on)
     floorloop/<cell>/camera/<name>/frame            camera frames (protocol/camera_frames.py)
     floorloop/<cell>/manipulator/camera/<name>/frame  the manipulator's wrist 2D camera frames (protocol/camera_frames.py)
     floorloop/<cell>/manipulator/depth/<name>/frame   the manipulator's ToF depth frames (protocol/depth_frames.py)

@@ -139,6 +139,11 @@ class CellBases:
                 del self.closest_m[pair]
         return walk.name
 
+    def measure_afresh(self) -> None:
+        """The closest gaps from now on (a run's own, not the emulator's since it started); contacts keep counting."""
+        with self._floor_lock:
+            self.closest_m.clear()
+
     def floor_state(self) -> dict:
         """The people, and per base and person / other base: the closest gap (m) and the contacts so far."""
         with self._floor_lock:

@@ -275,8 +275,8 @@ class ManipulatorCell:
 
     def control(self, verb: str, params: dict, payload: bytes = b"") -> dict:
         """The manipulator's control verbs: fault (payload: see inject_fault), state, human (payload: a
-        [[human_walk]] table as JSON: add a person, or replace the one of that name) and human_remove
-        (payload {"name": ...})."""
+        [[human_walk]] table as JSON: add a person, or replace the one of that name), human_remove
+        (payload {"name": ...}) and floor_afresh (the closest gaps measured from now on)."""
         if verb == "fault":
             self.inject_fault(parse_json(payload or b"{}"))
             return {"ok": True}
@@ -297,6 +297,9 @@ class ManipulatorCell:
             return {"ok": True}
         if verb == "state":
             return {"ok": True, **self.state_dict()}
+        if verb == "floor_afresh":
+            self.bases.measure_afresh()
+            return {"ok": True}
         raise ValueError(f"unknown control verb {verb!r}")
 
 

@@ -134,6 +134,7 @@ def test_the_base_drives_round_a_person_on_its_way_where_the_mir_alone_stops_at_
     sim, m, _ = cell
     sim.place_person({"name": "visitor", "waypoints": [list(ON_THE_WAY)]})
     wait_for(lambda: _seen_near(m, ON_THE_WAY), "the scanners see the visitor", 10.0)
+    sim.measure_floor_afresh()  # the drive's own closest gaps
     truth_before = sim.truth()["mir"]
     started = m.sim_time_s()
     m.drive_to(*AISLE_GOAL)

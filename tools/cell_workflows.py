@@ -78,6 +78,10 @@ class EmulatedManipulator:
     def remove_person(self, name: str) -> None:
         self._query("human_remove", {"name": name})
 
+    def measure_floor_afresh(self) -> None:
+        """The emulator's closest gaps from now on."""
+        self._query("floor_afresh")
+
 
 @contextlib.contextmanager
 def emulated_manipulator(cell_file: Path = DEFAULT_CELL, edit=None, sensors: bool = True

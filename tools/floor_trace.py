@@ -1,7 +1,7 @@
 """Where the base and the people went during an emulated run, from the emulator's truth (its zenoh
 state, read every period_s on a thread), and its picture: the MiR's map with its obstacles and the
-stations, the base's path, the people's, and the closest the base came to each person (outline to
-outline, the emulator's own measure).
+stations, the base's path, the people's, and the closest the base came to each person during the trace
+(outline to outline, the emulator's own measure every 20 ms of its clock, from the trace's start).
 
     with FloorTrace(sim) as trace:
         ...                                  # the workflow runs
@@ -26,6 +26,7 @@ class FloorTrace:
         self._thread = threading.Thread(target=self._run, name="floor-trace", daemon=True)
 
     def __enter__(self) -> FloorTrace:
+        self.sim.measure_floor_afresh()
         self._thread.start()
         return self
 
@@ -44,7 +45,7 @@ class FloorTrace:
             for name, person in truth["floor"]["humans"].items():
                 self.people.setdefault(name, []).append((person["x_m"], person["y_m"]))
             for pair, gap in truth["floor"]["closest_m"].items():
-                if pair.startswith("mir|human/"):
+                if pair.startswith("mir|human/"):  # since the start, or since the person was placed
                     name = pair.split("/", 1)[1]
                     self.closest_m[name] = min(gap, self.closest_m.get(name, gap))
 
