@@ -98,7 +98,7 @@ def to_place(points_xy: np.ndarray, place: Pose2) -> np.ndarray:
     return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
 
 
-def _rectangles(model: MachineModel) -> np.ndarray:
+def machine_rectangles(model: MachineModel) -> np.ndarray:
     """Body and conveyor as [x_min, x_max, y_min, y_max] rows in the machine frame."""
     hl, hd = model.length_m / 2, model.depth_m / 2
     cw = model.conveyor_width_m / 2
@@ -142,7 +142,7 @@ class PointCounts:
             return local
         scores = {}
         for model in candidates:
-            rectangles = _rectangles(model)
+            rectangles = machine_rectangles(model)
             outer = _inside(local, rectangles, self.margin_m)
             inner = _inside(local, rectangles, -self.margin_m)
             ring = _inside(local, rectangles, self.margin_m + self.ring_m) & ~outer

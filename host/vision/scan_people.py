@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from floorloop.cells.description import CellDescription
 from floorloop.cells.laser_specs import machine_model
-from floorloop.host.vision.scan_identification import _rectangles
+from floorloop.host.vision.scan_identification import machine_rectangles
 
 MAPPED_WITHIN_M = 0.1  # a return this close to the cell file's geometry is that geometry (localisation error)
 LINK_M = 0.15  # returns closer than this belong to one thing (a leg's width, the beam spacing at 5 m)
@@ -59,7 +59,7 @@ class FloorMap:
         for b in cell.station_bodies:
             rows.append((b.x_m, b.y_m, b.yaw_rad, -b.length_m / 2, b.length_m / 2, -b.depth_m / 2, b.depth_m / 2))
         for m in cell.laser.machines:
-            rows += [(m.x_m, m.y_m, m.yaw_rad, *r) for r in _rectangles(machine_model(cell, m.model))]
+            rows += [(m.x_m, m.y_m, m.yaw_rad, *r) for r in machine_rectangles(machine_model(cell, m.model))]
         for box in cell.laser.floor_boxes:
             rows.append((box.x_m, box.y_m, box.yaw_rad, -box.length_m / 2, box.length_m / 2,
                          -box.depth_m / 2, box.depth_m / 2))
@@ -94,11 +94,8 @@ def people_in_points(points_xy: np.ndarray, floor: FloorMap) -> list[Sighting]:
     that one person is one track."""
     points_xy = np.asarray(points_xy, float).reshape(-1, 2)
     points_xy = points_xy[np.isfinite(points_xy).all(axis=1)]
-    parts = []
-    for group in clusters(points_xy[~floor.explains(points_xy)]):
-        extent = float(np.hypot(*(group.max(axis=0) - group.min(axis=0)))) if len(group) else 0.0
-        if len(group) >= MIN_POINTS and MIN_PERSON_M <= extent <= MAX_PERSON_M:
-            parts.append(group)
+    parts = [group for group in clusters(points_xy[~floor.explains(points_xy)])
+             if len(group) >= MIN_POINTS and MIN_PERSON_M <= _extent(group) <= MAX_PERSON_M]
     if not parts:
         return []
     centres = np.array([part.mean(axis=0) for part in parts])
@@ -106,6 +103,9 @@ def people_in_points(points_xy: np.ndarray, floor: FloorMap) -> list[Sighting]:
     for members in clusters(np.column_stack([centres, np.arange(len(parts))]), ONE_PERSON_M, dims=2):
         group = np.vstack([parts[int(k)] for k in members[:, 2]])
         centre = group.mean(axis=0)
-        found.append(Sighting(float(centre[0]), float(centre[1]),
-                              float(np.hypot(*(group.max(axis=0) - group.min(axis=0)))), len(group)))
+        found.append(Sighting(float(centre[0]), float(centre[1]), _extent(group), len(group)))
     return found
+
+
+def _extent(points_xy: np.ndarray) -> float:
+    return float(np.hypot(*(points_xy.max(axis=0) - points_xy.min(axis=0))))
