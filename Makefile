@@ -146,7 +146,6 @@ scenarios: build
 	    --record $$out/run.jsonl --plot $$out || status=1; \
 	done; \
 	FLOORLOOP_STATION_TRIALS=30 $(PY) -m pytest -q -p no:cacheprovider tests/test_manipulator_vision.py || status=1; \
-	FLOORLOOP_ARM_CLI_VIEWS=15 $(PY) -m pytest -q -p no:cacheprovider tests/test_arm_calibration_cli.py || status=1; \
 	$(PY) -m pytest -q -p no:cacheprovider tests/scenario_ota_fleet.py || status=1; \
 	mkdir -p scenarios-output/manipulator; \
 	$(PY) -m floorloop.tools.cli cell name-tags --sim --sheets 10 --faults --out scenarios-output/manipulator || status=1; \

@@ -8,7 +8,8 @@ working pose (26 mm, 1.6 deg), so a calibration that echoed the cell file would 
 checked against the emulator's ground truth: the lens it renders with (its cell file), its manipulator
 state on zenoh (the sensors' true mounts, the stations' frames, the base's true pose).
 
-Views: FLOORLOOP_ARM_CLI_VIEWS hand-eye views (8 in `make test`, the issue's 15 in `make scenarios`)."""
+Views: FLOORLOOP_ARM_CLI_VIEWS hand-eye views, the issue's 15 by default (with 8 the rotation error ranged
+0.012-0.053 deg over eight CI runs, against the 0.05 deg bar; 12 views' pattern has one that cuts the board)."""
 import json
 import math
 import os
@@ -26,7 +27,7 @@ from floorloop.host.vision.station_frames import StationFrame
 from floorloop.tools.calibrate import main as calibrate
 from floorloop.tools.cell_session import emulated_cell
 
-VIEWS = int(os.environ.get("FLOORLOOP_ARM_CLI_VIEWS", "8"))
+VIEWS = int(os.environ.get("FLOORLOOP_ARM_CLI_VIEWS", "15"))
 LENS_VIEWS = 10
 TRUE_CELL = {  # the cell file's line -> the emulated cell's
     "mount = { x_m = 0.0, y_m = -0.085, z_m = 0.045, roll_rad = -0.1, pitch_rad = 0.0, yaw_rad = 1.5708 }":

@@ -23,7 +23,7 @@ def _filter_before():
                            capture_output=True, text=True)
     if shown.returncode != 0:  # a shallow copy of the project: the history the comparison needs is not here
         pytest.skip(f"commit {BEFORE[:7]} is not in this clone's history: {shown.stderr.strip()}")
-    source = shown.stdout
+    source = shown.stdout.replace("floorloop.host.fleet.path_planner", "floorloop.host.path_planner")  # moved since
     module = types.ModuleType("collision_avoidance_before")
     sys.modules[module.__name__] = module  # dataclasses look their module up
     exec(compile(source, "collision_avoidance_before.py", "exec"), module.__dict__)

@@ -36,9 +36,18 @@ def manipulator_state(sim) -> dict:
 
 
 def followed_to(sim, time_s: float) -> dict:
-    """The manipulator's state once its clock has followed the runner's to time_s."""
-    return wait_for(lambda: (s := manipulator_state(sim))["clock"]["time_s"] >= time_s - 1e-9 and s,
-                    f"the manipulator's clock to reach {time_s:.3f} s")
+    """The manipulator's state once its clock has followed the runner's to time_s and its devices have
+    stepped there: two reads agree (a read during the tick can show the new time with a device's old
+    state: the gripper 0.1 mm short once)."""
+    def settled() -> dict | None:
+        first = manipulator_state(sim)
+        if first["clock"]["time_s"] < time_s - 1e-9:
+            return None
+        again = manipulator_state(sim)
+        standing = ("gripper", "width_m"), ("mir", "sim_time_s")
+        return again if all(again[a][b] == first[a][b] for a, b in standing) else None
+
+    return wait_for(settled, f"the manipulator's clock to reach {time_s:.3f} s and its devices to stand")
 
 
 def standing_rtde_time(receive, time_s: float) -> float:
