@@ -6,16 +6,19 @@ emulator (vacuum lost mid-transfer, the lid stuck, a printer fault, a cutter fau
 mid-move, a blocked path, a person standing on the way, a person in the working area): each must take
 effect (a step failed or retried; the blocked drive took longer than the unblocked run's; the arm
 waited for the person), then recover or abort safely, with every sheet and the vacuum module accounted
-for in the emulator's truth and no contact with a person. Without --sim: the sheets on a real cell's devices, with the cycle times and
-the host's account of every sheet (the placement errors are then a ruler's job)."""
+for in the emulator's truth and no contact with a person. Without --sim: the sheets on a real cell's
+devices, with the cycle times and the host's account of every sheet (the placement errors are then a
+ruler's job)."""
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import threading
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from floorloop.host.manipulation.cell_frames import arm_base_to_world, working_pose
 from floorloop.host.manipulation.detection import DepthCamera, detect_station
@@ -102,9 +105,15 @@ def fault_injections(sim, cell, fault: str) -> dict:
     halfway = [(blocked["x_min_m"] + blocked["x_max_m"]) / 2, (blocked["y_min_m"] + blocked["y_max_m"]) / 2]
 
     def person_for(seconds, where):  # a person who stands there, then walks off
+        def leave():
+            with contextlib.suppress(RuntimeError, zenoh.ZError):  # the run may be over, its emulator gone
+                sim.remove_person("worker")
+
         def place():
             sim.place_person({"name": "worker", "waypoints": [where]})
-            threading.Timer(seconds, sim.remove_person, ["worker"]).start()
+            leaving = threading.Timer(seconds, leave)
+            leaving.daemon = True
+            leaving.start()
         return place
     return {
         "vacuum_lost": {"sheet 1/lay it in the rack": inject({"kind": "vacuum_lost"})},
