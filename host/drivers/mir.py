@@ -115,6 +115,11 @@ class MirStatus:
     def charging(self) -> bool:
         return self.mission_text == CHARGING_TEXT or self.state_id == 8
 
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """x_m, y_m, heading_rad on the map (the robot's localisation)."""
+        return self.x_m, self.y_m, self.heading_rad
+
 
 @dataclass(frozen=True)
 class MirPosition:

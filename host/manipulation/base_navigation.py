@@ -64,10 +64,6 @@ class HumanAwareBase:
     replans: int = 0  # routes given up under way, over this navigator's drives
     waits: int = 0  # times the base waited for a route
 
-    def pose(self) -> tuple[float, float, float]:
-        s = self.mir.status()
-        return s.x_m, s.y_m, s.heading_rad
-
     def plan(self, start: Point, goal: Point, keep_m: float = KEEP_M) -> list[Point]:
         """Waypoints to goal (included) round the people; NoPathError naming who blocks it."""
         free = [box for box in self._map_boxes() if not (box.grown(BASE_CLEARANCE_M).contains(*goal)
@@ -130,7 +126,7 @@ class HumanAwareBase:
         deadline = time.monotonic() + timeout_s
         goal = (x_m, y_m)
         while True:
-            x, y, _ = self.pose()
+            x, y, _ = self.mir.status().pose
             try:
                 route = self.plan((x, y), goal)
             except NoPathError as exc:
@@ -170,7 +166,7 @@ class HumanAwareBase:
         until = time.monotonic() + self.wait_timeout_s
         while time.monotonic() < until:
             time.sleep(CHECK_PERIOD_S)
-            x, y, _ = self.pose()
+            x, y, _ = self.mir.status().pose
             try:
                 self.plan((x, y), goal)
             except NoPathError as exc:

@@ -77,8 +77,7 @@ class Manipulator:
         return self.ur.status().controller_time_s
 
     def mir_pose(self) -> tuple[float, float, float]:
-        s = self.mir.status()
-        return s.x_m, s.y_m, s.heading_rad
+        return self.mir.status().pose
 
     def battery_problem(self, job_s: float = 0.0) -> str | None:
         """Why the battery cannot carry a job of about job_s and keep the reserve to reach the charger, or
