@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,13 +21,14 @@ from floorloop.host.manipulation.base_navigation import (
     HumanAwareBase,
     NavigationBlocked,
 )
-from floorloop.host.manipulation.cell_frames import arm_base_to_world
+from floorloop.host.manipulation.cell_frames import arm_base_to_world, working_pose
 from floorloop.host.manipulation.devices import PersonInReach
 from floorloop.host.path_planner import NoPathError
 from floorloop.host.vision.clouds.humans import Track
 from floorloop.host.vision.scan_people import FloorMap, people_in_points
 from floorloop.protocol.laser_scans import LaserScan, encode_scan
 from floorloop.tools.cell_workflows import connect_manipulator, emulated_manipulator, prepared, watch_people
+from floorloop.tools.floor_trace import FloorTrace
 from tests.waiting import wait_for
 
 START = (8.0, 1.5, 0.0)  # the default cell's MiR start, in the aisle along y = 1.5
@@ -160,6 +162,38 @@ def test_the_base_drives_round_a_person_on_its_way_where_the_mir_alone_stops_at_
     assert alone_gap < host_gap and after["holds"] > before["holds"], "the scenario puts the person in the MiR's way"
 
 
+def _step_out_when_the_base_passes(sim, x_m: float, spot: tuple[float, float], name: str) -> threading.Thread:
+    """A person steps onto the floor at spot once the base's truth x passes x_m (from behind a machine,
+    after the route was planned)."""
+    def watch():
+        wait_for(lambda: sim.truth()["mir"]["x_m"] >= x_m, f"the base passes x = {x_m} m", 60.0)
+        sim.place_person({"name": name, "waypoints": [list(spot)]})
+
+    stepper = threading.Thread(target=watch, daemon=True)
+    stepper.start()
+    return stepper
+
+
+def test_a_person_stepping_onto_the_route_under_way_cancels_the_leg_and_the_route_goes_round_them(cell):
+    sim, m, _ = cell
+    m.mir.move_to_coordinate(*START)
+    replans = m.navigator.replans
+    spot = (ON_THE_WAY[0] + 0.3, ON_THE_WAY[1])
+    sim.measure_floor_afresh()
+    stepper = _step_out_when_the_base_passes(sim, START[0] + 0.8, spot, "stepper")
+    m.drive_to(*AISLE_GOAL)
+    stepper.join(1.0)
+    truth = sim.truth()
+    gap, arrived = _gap(sim, "stepper"), math.dist((truth["mir"]["x_m"], truth["mir"]["y_m"]), AISLE_GOAL[:2])
+    print(f"\na person stepped out at {spot} as the base passed x = {START[0] + 0.8} m on its straight route: "
+          f"{m.navigator.replans - replans} re-plans under way, closest (truth, outline to outline) {gap:.3f} m, "
+          f"arrived {arrived * 1000:.0f} mm from the goal, contacts {truth['floor']['contacts']}")
+    sim.remove_person("stepper")
+    assert m.navigator.replans > replans, "the leg under way was given up for the person"
+    assert arrived < 0.1 and not truth["floor"]["contacts"]
+    assert gap >= 0.4, "round the person, not stopped at them by the fields (the MiR alone: 0.25 m)"
+
+
 def test_with_no_route_the_base_waits_tells_the_operator_and_drives_on_when_the_way_clears(cell):
     sim, m, messages = cell
     here = sim.truth()["mir"]
@@ -219,3 +253,33 @@ def test_garbage_on_the_scanners_key_is_counted_and_the_watch_goes_on(cell):
     wait_for(lambda: m.people.scans_rejected - rejected >= 300, "every bad message counted", 10.0)
     wait_for(lambda: m.people.scans_used > used + 10, "the watch still takes the scanners' scans", 10.0)
     print(f"\n{m.people.scans_rejected - rejected} messages dropped, {m.people.scans_used - used} scans used meanwhile")
+
+
+def test_on_another_cell_the_base_passes_a_standing_and_a_walking_person_without_contact():
+    """workshop_b: a person stands halfway from the printer's working position to the cutter's, another
+    walks a loop across that way, and the cell's own operator walks theirs."""
+    with emulated_manipulator(Path("cells/workshop_b.toml")) as sim:
+        m = connect_manipulator(sim.cell, sim.endpoints)
+        try:
+            watch_people(m, sim.session)
+            printer, cutter = working_pose(sim.cell, "printer"), working_pose(sim.cell, "laser_cutter")
+            m.mir.move_to_coordinate(*printer)
+            halfway = [(printer[0] + cutter[0]) / 2, (printer[1] + cutter[1]) / 2]
+            sim.place_person({"name": "stander", "waypoints": [halfway]})
+            sim.place_person({"name": "walker", "waypoints": [[11.2, 3.0], [11.2, 6.5]], "loop": True,
+                              "speed_m_s": 0.8})
+            wait_for(lambda: _seen_near(m, halfway), "the scanners see the person standing halfway", 10.0)
+            with FloorTrace(sim, 0.25) as trace:
+                started = m.sim_time_s()
+                m.drive_to(*cutter)
+                took = m.sim_time_s() - started
+            truth = sim.truth()
+        finally:
+            m.close()
+    arrived = math.dist((truth["mir"]["x_m"], truth["mir"]["y_m"]), cutter[:2])
+    closest = {name: round(gap, 3) for name, gap in trace.closest_m.items()}
+    print(f"\nworkshop_b printer -> cutter with people: {took:.1f} s, arrived {arrived * 1000:.0f} mm from the goal; "
+          f"closest (truth, outline to outline) {closest}; contacts {truth['floor']['contacts']}; "
+          f"{m.navigator.replans} re-plans, {m.navigator.waits} waits")
+    assert arrived < 0.1 and not truth["floor"]["contacts"]
+    assert closest["stander"] >= 0.5 and closest["walker"] > 0.0
