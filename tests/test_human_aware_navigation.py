@@ -241,6 +241,51 @@ def test_the_arm_does_not_move_while_a_person_is_within_its_reach(cell):
     assert abs(lifted - 0.03) < 0.002 and "the arm waits" in messages[count] and "clear" in messages[-1]
 
 
+STOPPED_WITHIN_S = 0.8  # a person's first scans to a track, the host's poll, and the arm's deceleration
+
+
+def test_a_person_stepping_within_reach_stops_the_arm_under_way_and_it_goes_on_once_they_have_left(cell):
+    sim, m, messages = cell
+    arm = arm_base_to_world(m.cell, m.mir_pose())[:2, 3]
+    spot = [float(arm[0]), float(arm[1] - 0.75)]
+    start = np.array(m.ur.status().tcp_pose[:3])
+    samples, marks, sampling = [], {}, threading.Event()
+
+    def sample():  # the tool's position as the controller reports it, every 20 ms
+        while not sampling.is_set():
+            samples.append((time.monotonic(), np.array(m.ur.status().tcp_pose[:3])))
+            time.sleep(0.02)
+
+    def step(into: bool):
+        if into:
+            sim.place_person({"name": "passer", "waypoints": [spot]})
+        else:
+            sim.remove_person("passer")
+        marks["in" if into else "out"] = time.monotonic()
+
+    stops, count = m.reach_stops, len(messages)
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    threading.Timer(0.6, step, (True,)).start()
+    threading.Timer(2.6, step, (False,)).start()
+    m.lift(0.06, fine=True)  # 2 s at the fine speed, unhindered
+    sampling.set()
+    sampler.join()
+    lifted = np.linalg.norm(np.array(m.ur.status().tcp_pose[:3]) - start)
+    held = [p for t, p in samples if marks["in"] + STOPPED_WITHIN_S <= t <= marks["out"]]
+    travel = max(np.linalg.norm(p - held[0]) for p in held)
+    during = [(t, p) for t, p in samples if marks["in"] <= t <= marks["out"]]
+    rest = during[-1][1]
+    moved_until = max((t for t, p in during if np.linalg.norm(p - rest) > 1e-5), default=marks["in"])
+    print(f"\na person stepped within the arm's reach {marks['in'] - samples[0][0]:.1f} s into a 60 mm lift: the tool "
+          f"stood {moved_until - marks['in']:.2f} s after, moved {travel * 1000:.3f} mm while "
+          f"they stood there ({marks['out'] - marks['in']:.1f} s), and rose {lifted * 1000:.1f} mm in all once they "
+          f"had left; messages {messages[count:]}")
+    assert m.reach_stops == stops + 1 and "the arm stopped" in messages[count]
+    assert held and travel < 5e-4, "the arm stood while the person was within its reach"
+    assert abs(lifted - 0.06) < 0.002, "and went on to its target once they had left"
+
+
 def test_garbage_on_the_scanners_key_is_counted_and_the_watch_goes_on(cell):
     sim, m, _ = cell
     key = zenoh_keys.laser_scan(sim.cell.name, "mir", "front")

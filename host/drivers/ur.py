@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import dashboard_client
@@ -26,6 +27,8 @@ TOOL_OUTPUT_BITS = (16, 17)
 # PolyScope refuses to unlock a protective stop in its first 5 s; retry for a little longer than that.
 UNLOCK_RETRY_S = 8.0
 STATE_CATCH_UP_S = 0.5  # how long a failed command waits for the state stream to say why
+MOVE_POLL_S = 0.02  # an interruptible move's watch: 10 mm at 0.5 m/s
+AT_REST_RAD_S = 1e-3
 
 log = logging.getLogger(__name__)
 
@@ -212,19 +215,61 @@ class UrDriver:
             self._wait_for(lambda s: s.program_running, "the control script to run", self.ready_timeout_s)
 
     # ------------------------------------------------------------------ motion and IO
-    def move_joints(self, joints_rad, speed_rad_s: float = 1.05, acceleration_rad_s2: float = 1.4) -> None:
+    def move_joints(self, joints_rad, speed_rad_s: float = 1.05, acceleration_rad_s2: float = 1.4,
+                    until: Callable[[], bool] | None = None) -> bool:
+        """moveJ; until as for move_linear (stopJ)."""
         joints = [float(q) for q in joints_rad]
-        self._checked_command("moveJ", lambda c: c.moveJ(joints, speed_rad_s, acceleration_rad_s2))
+        if until is None:
+            self._checked_command("moveJ", lambda c: c.moveJ(joints, speed_rad_s, acceleration_rad_s2))
+            return True
+        return self._interruptible("moveJ", lambda c: c.moveJ(joints, speed_rad_s, acceleration_rad_s2, True),
+                                   until, lambda c: c.stopJ(acceleration_rad_s2))
 
-    def move_linear(self, pose, speed_m_s: float = 0.25, acceleration_m_s2: float = 1.2) -> None:
+    def move_linear(self, pose, speed_m_s: float = 0.25, acceleration_m_s2: float = 1.2,
+                    until: Callable[[], bool] | None = None) -> bool:
+        """moveL; with until, asynchronous and stopped (stopL, to rest) once until() is true: False then,
+        True when the move reached its target."""
         target = [float(v) for v in pose]
-        self._checked_command("moveL", lambda c: c.moveL(target, speed_m_s, acceleration_m_s2))
+        if until is None:
+            self._checked_command("moveL", lambda c: c.moveL(target, speed_m_s, acceleration_m_s2))
+            return True
+        return self._interruptible("moveL", lambda c: c.moveL(target, speed_m_s, acceleration_m_s2, True),
+                                   until, lambda c: c.stopL(acceleration_m_s2))
 
-    def move_joints_to_pose(self, pose, speed_rad_s: float = 1.05, acceleration_rad_s2: float = 1.4) -> None:
+    def move_joints_to_pose(self, pose, speed_rad_s: float = 1.05, acceleration_rad_s2: float = 1.4,
+                            until: Callable[[], bool] | None = None) -> bool:
         """moveJ to a TCP pose (ur_rtde's moveJ_IK): the controller's inverse kinematics picks the joints
-        nearest the current ones and the joints move in joint space, so no singularity lies on the way."""
+        nearest the current ones and the joints move in joint space, so no singularity lies on the way.
+        until as for move_linear (stopJ)."""
         target = [float(v) for v in pose]
-        self._checked_command("moveJ_IK", lambda c: c.moveJ_IK(target, speed_rad_s, acceleration_rad_s2))
+        if until is None:
+            self._checked_command("moveJ_IK", lambda c: c.moveJ_IK(target, speed_rad_s, acceleration_rad_s2))
+            return True
+        return self._interruptible("moveJ_IK", lambda c: c.moveJ_IK(target, speed_rad_s, acceleration_rad_s2, True),
+                                   until, lambda c: c.stopJ(acceleration_rad_s2))
+
+    def _interruptible(self, name: str, start, until: Callable[[], bool], stop) -> bool:
+        """An asynchronous move watched every MOVE_POLL_S: True when it ends on its target, False when
+        until() stopped it (decelerated to rest); a safety stop or an ended script raise as for a
+        blocking move."""
+        def operation():
+            return self._command("getAsyncOperationProgressEx", lambda c: c.getAsyncOperationProgressEx())
+
+        before = operation().operationId()
+        self._checked_command(name, start)  # accepted at once; the move runs on
+        while True:
+            now = operation()  # done: this move's operation (a new id) no longer runs
+            done = now.operationId() != before and not now.isAsyncOperationRunning()
+            status = self.status()
+            self._raise_if_stopped(name, status)
+            if done:
+                return True
+            if until():
+                self._command("stop", stop)
+                self._wait_for(lambda s: max(map(abs, s.joint_speeds_rad_s)) < AT_REST_RAD_S, "the arm at rest",
+                               self.ready_timeout_s)
+                return False
+            time.sleep(MOVE_POLL_S)
 
     def stop(self, deceleration_rad_s2: float = 2.0) -> None:
         """Decelerates any motion to rest (the control script keeps running)."""
@@ -274,6 +319,10 @@ class UrDriver:
                and time.monotonic() < deadline):
             time.sleep(0.01)
             status = self.status()
+        self._raise_if_stopped(name, status)
+        raise UrCommandError(f"{name} failed")
+
+    def _raise_if_stopped(self, name: str, status: UrStatus) -> None:
         if status.emergency_stopped or status.protective_stopped:
             stop = ("emergency stop" if status.emergency_stopped
                     else "protective stop (target out of reach, a limit, or a collision)")
@@ -281,7 +330,6 @@ class UrDriver:
             raise UrSafetyStop(f"{name}: {stop}")
         if not status.program_running:
             raise UrCommandError(f"{name}: the control script is not running (robot {status.robot_mode})")
-        raise UrCommandError(f"{name} failed")
 
     # ------------------------------------------------------------------ recovery
     def clear_errors(self) -> UrStatus:

@@ -15,7 +15,7 @@ from floorloop.cells import zenoh_keys
 from floorloop.cells.sensor_specs import floor_matrix, invert, station_body, translate
 from floorloop.host.geometry import pose_matrix
 from floorloop.host.manipulation.calibration_moves import arm_mount
-from floorloop.host.manipulation.cell_frames import arm_base_to_world, flange_pose
+from floorloop.host.manipulation.cell_frames import arm_base_to_world
 from floorloop.host.manipulation.localise import FRAME_TIMEOUT_S
 from floorloop.host.vision.clouds.detector import Detection, detect
 from floorloop.host.vision.clouds.files import frame_points
@@ -67,8 +67,7 @@ def detect_station(m, station: str, camera: DepthCamera) -> tuple[Detection | No
     pose = m.mir_pose()
     arm_to_world = arm_base_to_world(cell, pose)
     centre = invert(arm_to_world) @ np.array([body.x_m, body.y_m, body.height_m / 2, 1.0])
-    m.ur.move_joints_to_pose(flange_pose(cell, look_towards(m, centre[:3])), m.limits.joint_speed_rad_s,
-                             m.limits.joint_acceleration_rad_s2)
+    m.transfer(look_towards(m, centre[:3]))
     time.sleep(0.2)
     status = m.ur.status()
     frame = camera.frame_after(status.controller_time_s)

@@ -10,7 +10,8 @@ stations), so the workflows run on either.
 With `people` (a PeopleWatch on the MiR's scanners) the base drives round the people it tracks
 (base_navigation.py), and the arm does not start a move while a person is within
 human_stop_distance_m of its base: it waits (a message for the operator) up to reach_wait_s, then
-refuses the move (PersonInReach).
+refuses the move (PersonInReach); a person stepping within it stops a move under way (the UR's
+asynchronous move, stopped to rest), which goes on once they have left.
 """
 from __future__ import annotations
 
@@ -58,6 +59,7 @@ class Manipulator:
     on_message: Callable[[str], None] = field(default=log.warning)  # for the operator: why the cell waits
     reach_wait_s: float = REACH_WAIT_S
     reach_waits: int = 0  # moves that waited for a person to leave the arm's reach
+    reach_stops: int = 0  # moves stopped under way for a person stepping within it
     _navigator: HumanAwareBase | None = field(default=None, repr=False)
 
     @property
@@ -117,17 +119,21 @@ class Manipulator:
         else:
             self.navigator.drive(x_m, y_m, heading_rad)
 
-    def person_in_reach(self) -> tuple[float, object] | None:
-        """(distance, track) of the nearest person within the stop distance of the arm's base, or None."""
+    def _arm_on_floor(self) -> tuple[float, float]:
+        arm = arm_base_to_world(self.cell, self.mir_pose())[:2, 3]
+        return float(arm[0]), float(arm[1])
+
+    def person_in_reach(self, arm: tuple[float, float] | None = None) -> tuple[float, object] | None:
+        """(distance, track) of the nearest person within the stop distance of the arm's base (on the
+        floor at arm, else where the base stands now), or None."""
         if self.people is None:
             return None
-        arm = arm_base_to_world(self.cell, self.mir_pose())[:2, 3]
-        distance, person = self.people.nearest(float(arm[0]), float(arm[1]))
+        distance, person = self.people.nearest(*(arm or self._arm_on_floor()))
         return (distance, person) if distance < self.limits.human_stop_distance_m else None
 
-    def wait_for_clear_reach(self) -> None:
+    def wait_for_clear_reach(self, arm: tuple[float, float] | None = None) -> None:
         """Returns when no person is within the stop distance; PersonInReach after reach_wait_s."""
-        near = self.person_in_reach()
+        near = self.person_in_reach(arm)
         if near is None:
             return
         self.reach_waits += 1
@@ -139,28 +145,44 @@ class Manipulator:
                 raise PersonInReach(f"a person {near[0]:.2f} m from the arm's base for {self.reach_wait_s:.0f} s "
                                     f"(the stop distance is {self.limits.human_stop_distance_m} m): the arm did not move")
             time.sleep(REACH_POLL_S)
-            near = self.person_in_reach()
+            near = self.person_in_reach(arm)
         self.on_message("the arm's reach is clear: it moves on")
+
+    def _guarded(self, move: Callable[[Callable[[], bool] | None], bool]) -> None:
+        """Runs move(until) (a UrDriver move) so that the arm does not move while a person is within its
+        reach: it starts once none is, stops (decelerated to rest) when one steps in, and goes on to
+        the same target once they have left."""
+        arm = self._arm_on_floor()  # the base stands while the arm moves
+        until = None if self.people is None else (lambda: self.person_in_reach(arm) is not None)
+        self.wait_for_clear_reach(arm)
+        while not move(until):
+            self.reach_stops += 1
+            self.on_message("the arm stopped: a person stepped within its reach")
+            self.wait_for_clear_reach(arm)
 
     # ----------------------------------------------------------------------------- moves
     def move_tool(self, tool_in_arm: np.ndarray, fine: bool = False, what: str = "the target") -> None:
         problem = reach_problem(self.cell, tool_in_arm, what)
         if problem:
             raise ValueError(problem)
-        self.wait_for_clear_reach()
         speed = self.limits.fine_speed_m_s if fine else self.limits.tcp_speed_m_s
-        self.ur.move_linear(flange_pose(self.cell, tool_in_arm), speed, self.limits.tcp_acceleration_m_s2)
+        pose = flange_pose(self.cell, tool_in_arm)
+        self._guarded(lambda until: self.ur.move_linear(pose, speed, self.limits.tcp_acceleration_m_s2, until))
 
     def move_above(self, tool_in_arm: np.ndarray, height_m: float, fine: bool = False, what: str = "") -> None:
-        """A transfer: in joint space (the controller's IK nearest the joints now), so no singularity
-        lies on the way, as a straight line from one side of the base to the other would cross."""
+        """A transfer to height_m above tool_in_arm, within the arm's reach."""
         target = tool_in_arm @ translate(0, 0, -height_m)
         problem = reach_problem(self.cell, target, what or "above the target")
         if problem:
             raise ValueError(problem)
-        self.wait_for_clear_reach()
-        self.ur.move_joints_to_pose(flange_pose(self.cell, target), self.limits.joint_speed_rad_s,
-                                    self.limits.joint_acceleration_rad_s2)
+        self.transfer(target)
+
+    def transfer(self, tool_in_arm: np.ndarray) -> None:
+        """In joint space (the controller's IK nearest the joints now), so no singularity lies on the way,
+        as a straight line from one side of the base to the other would cross."""
+        pose = flange_pose(self.cell, tool_in_arm)
+        self._guarded(lambda until: self.ur.move_joints_to_pose(pose, self.limits.joint_speed_rad_s,
+                                                                self.limits.joint_acceleration_rad_s2, until))
 
     def tool_now(self) -> np.ndarray:
         """The fingertip's frame in the arm's base frame, from the controller."""
@@ -203,8 +225,8 @@ class Manipulator:
         return [math.pi, -math.radians(100), math.radians(90), -math.radians(80), -math.radians(90), 0.0]
 
     def to_ready(self) -> None:
-        self.wait_for_clear_reach()
-        self.ur.move_joints(self.ready_pose(), self.limits.joint_speed_rad_s, self.limits.joint_acceleration_rad_s2)
+        self._guarded(lambda until: self.ur.move_joints(self.ready_pose(), self.limits.joint_speed_rad_s,
+                                                        self.limits.joint_acceleration_rad_s2, until))
 
 
 def connect_manipulator(cell: CellDescription, endpoints: dict | None = None, mir_password: str | None = None) -> Manipulator:
