@@ -16,6 +16,7 @@ import websockets
 from synthetic_runs import write_synthetic_run
 from waiting import wait_for
 
+from floorloop.cells import zenoh_keys
 from floorloop.tools import plot
 from floorloop.tools.demo import DEMO_OUT
 from floorloop.tools.experiments import BAR_P95_MM
@@ -325,3 +326,23 @@ def test_a_cell_without_the_manipulator(browser):
         print(f"reference_six: 6 robots drawn, worst {worst_mm:.2f} mm from the tracker; manipulator panel: {text!r}")
         assert worst_mm < 10.0 and "no manipulator" in text
         client.close()
+
+
+def test_the_page_shows_the_people_the_mirs_scanners_track_and_the_workflows_watch_them():
+    """No humans source given: the interface's own, the MiR's scanners' people watch, which the workflows
+    it starts go round and stop for."""
+    with emulated_ui(token=TOKEN) as (running, sim, fleet):
+        client = httpx.Client(base_url=running.url, timeout=10.0)
+        try:
+            drawn = wait_for(lambda: state(client)["humans"], "a person on the page", 20.0)
+            reply = next(iter(sim.session.get(zenoh_keys.manipulator_control(sim.cell_name, "state"), timeout=5.0)))
+            walking = json.loads(reply.ok.payload.to_bytes())["floor"]["humans"]
+        finally:
+            client.close()
+        gaps = {name: min(math.dist((p["x_m"], p["y_m"]), (h["x_m"], h["y_m"])) for h in drawn)
+                for name, p in walking.items()}
+        workflow = running.ctx.workflows._workflows["charging"]
+        print(f"the page's people {[(h['id'], round(h['x_m'], 2), round(h['y_m'], 2)) for h in drawn]}; "
+              f"the emulator's {walking}; nearest drawn to each (m) { {n: round(g, 3) for n, g in gaps.items()} }")
+        assert gaps and max(gaps.values()) < 0.8  # the operator walks at 0.8 m/s: the state and the truth a moment apart
+        assert workflow._as_manipulator().people is not None

@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
                                                       settings=FleetSettings(local_planner=args.local_planner)))
             print(f"cell {cell.name}: {len(drivers)} robots, cameras {sorted(fleet.perception)}", flush=True)
             if args.ui:
-                serve(args, cell, fleet, watch, endpoints, sim if args.sim else None)
+                serve(args, cell, fleet, watch, endpoints, session, sim if args.sim else None)
             else:
                 operate(fleet, args.do, args.status_period)
         return 0

@@ -28,6 +28,7 @@ from floorloop.host.drivers.mir import MirClient
 from floorloop.host.drivers.station import connect_station
 from floorloop.host.drivers.ur import UrDriver
 from floorloop.host.fleet.controller import FleetController
+from floorloop.host.manipulation.people_watch import PeopleWatch
 from floorloop.host.secrets import load_secrets
 from floorloop.host.ui.access import resolve_token
 from floorloop.host.ui.events import EventLog
@@ -57,10 +58,11 @@ def add_ui_arguments(parser) -> None:
 
 
 def connect_devices(cell: CellDescription, endpoints: dict | None, secrets_path: str | None,
-                    events: EventLog) -> ManipulatorDevices:
+                    events: EventLog, session=None) -> ManipulatorDevices:
     """The manipulator's and stations' drivers: at the emulator's endpoints, or at the cell file's
     addresses (the MiR's password from the secrets file). A device that does not answer is left out,
-    and the event log says so."""
+    and the event log says so. With the cell's zenoh session, a MiR whose cell has [[laser_scanner]]
+    entries gets its people watched (the workflows go round them; the page draws them)."""
     emulated = (endpoints or {}).get("manipulator") if endpoints is not None else None
     if endpoints is not None and not emulated:
         return ManipulatorDevices.empty()
@@ -88,6 +90,8 @@ def connect_devices(cell: CellDescription, endpoints: dict | None, secrets_path:
         if devices.mir is not None:
             devices.positions = [p.name for p in devices.mir.positions()]
             devices.chargers = [p.name for p in devices.mir.chargers()]
+        if devices.mir is not None and session is not None and cell.laser.scanners:
+            devices.people = PeopleWatch(session, cell)
     if cell.ur is not None:
         def ur():
             driver = UrDriver(emulated["ur_host"] if emulated else cell.ur.host)
@@ -138,16 +142,18 @@ def announce(ui: RunningUi) -> None:
     print(f"access token: {ui.ctx.token} (every command and the live feed need it)", flush=True)
 
 
-def serve(args, cell: CellDescription, fleet, watch, endpoints: dict | None, sim=None) -> None:
+def serve(args, cell: CellDescription, fleet, watch, endpoints: dict | None, session, sim=None) -> None:
     """Serves the interface round a running fleet controller until --serve-for has passed, Ctrl-C or SIGTERM."""
     events = watch.events
-    devices = ManipulatorDevices.empty() if args.no_manipulator else connect_devices(cell, endpoints, args.secrets, events)
+    devices = (ManipulatorDevices.empty() if args.no_manipulator
+               else connect_devices(cell, endpoints, args.secrets, events, session))
     subscriber = watch_emulator_events(sim, sim.cell_name, events) if sim is not None else None
     done = threading.Event()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:
-        with serve_ui(fleet, watch, resolve_token(args.secrets), args.listen, devices, args.results) as ui:
+        with serve_ui(fleet, watch, resolve_token(args.secrets), args.listen, devices, args.results,
+                      devices.people) as ui:
             announce(ui)
             try:
                 done.wait(args.serve_for)
@@ -166,15 +172,18 @@ def emulated_ui(cell_file: Path = DEFAULT_CELL, token: str | None = None, listen
                 results: Path | None = None, manipulator: bool = True, cameras: bool = True,
                 humans=None) -> Iterator[tuple[RunningUi, EmulatedCell, FleetController]]:
     """The emulated cell, its fleet controller and the interface on a free loopback port, as
-    `floorloop ui --sim` runs them (the tests, the demo's screenshot and the benchmark use it)."""
+    `floorloop ui --sim` runs them (the tests, the demo's screenshot and the benchmark use it); humans:
+    the page's people (the MiR's scanners' people watch when None)."""
     with emulated_cell(cell_file, cameras=cameras) as (sim, cell_copy):
         cell = load_cell(cell_copy)
         watch = new_watch()
         with fleet_session(cell, sim.session, robot_drivers(cell, sim.endpoints), recorder=watch) as fleet:
-            devices = connect_devices(cell, sim.endpoints, None, watch.events) if manipulator else ManipulatorDevices.empty()
+            devices = (connect_devices(cell, sim.endpoints, None, watch.events, sim.session) if manipulator
+                       else ManipulatorDevices.empty())
             subscriber = watch_emulator_events(sim, sim.cell_name, watch.events)
             try:
-                with serve_ui(fleet, watch, token or resolve_token(), listen, devices, results, humans) as ui:
+                with serve_ui(fleet, watch, token or resolve_token(), listen, devices, results,
+                              humans or devices.people) as ui:
                     yield ui, sim, fleet
             finally:
                 subscriber.undeclare()

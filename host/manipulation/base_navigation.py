@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 from floorloop.cells.description import CellDescription
 from floorloop.host.drivers.mir import MirClient
-from floorloop.host.manipulation.people_watch import PeopleWatch
+from floorloop.host.manipulation.people_watch import WALKING_M_S, PeopleWatch
 from floorloop.host.path_planner import CORNER_PUSH_M, Box, NoPathError, PathPlanner
 from floorloop.host.vision.clouds.humans import Track
 
@@ -33,7 +33,7 @@ KEEP_M = 0.6  # room between a person and the base's clearance circle, planned w
 KEEP_CLOSE_M = 0.2
 GIVE_UP_KEEP_M = 0.0  # the person's radius touches the base's clearance circle
 LOOK_AHEAD_S = 1.5
-WALKING_M_S, MAX_WALK_M_S = 0.25, 2.0
+MAX_WALK_M_S = 2.0
 CHECK_PERIOD_S = 0.25
 WAIT_TIMEOUT_S = 60.0
 

@@ -10,6 +10,7 @@ scanners would make that centre jump and the track's velocity with it.
     watch = PeopleWatch(session, cell)
     watch.people()                 # live tracks: id, x_m, y_m, vx_m_s, vy_m_s, last_seen_s
     watch.nearest(x_m, y_m)        # (distance, track) of the nearest person, (inf, None) with none
+    watch.humans()                 # the same as the operator's interface draws them (host/ui/live.py)
     watch.scans_rejected           # messages that were not scans (a garbled or foreign sender)
 
 A message that is not a scan, or a scan without its base pose, is counted and dropped: it never
@@ -31,6 +32,7 @@ from floorloop.host.vision.scan_people import FloorMap, people_in_points
 from floorloop.protocol.laser_scans import LaserFormatError, decode_scan
 
 MERGE_S = 0.1  # the scanners' scans this close in time are one view (12.5 Hz scanners: 0.08 s apart)
+WALKING_M_S = 0.25  # slower is the track's noise: no heading
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +85,13 @@ class PeopleWatch:
             if distance < best[0]:
                 best = (distance, track)
         return best
+
+    def humans(self) -> list[dict]:
+        """The live tracks as the operator's interface takes people (host/ui/live.py's humans source):
+        id, x_m, y_m, t_s (last seen, on the scans' clock), and heading_rad for a walking person."""
+        return [{"id": f"person {t.id}", "x_m": t.x_m, "y_m": t.y_m, "t_s": t.last_seen_s,
+                 **({"heading_rad": math.atan2(t.vy_m_s, t.vx_m_s)} if t.speed_m_s >= WALKING_M_S else {})}
+                for t in self.people()]
 
     def close(self) -> None:
         self._subscriber.undeclare()

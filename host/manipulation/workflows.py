@@ -101,10 +101,11 @@ class _UiWorkflow:
 
     def _as_manipulator(self) -> Manipulator:
         d = self._devices
-        return Manipulator(self._cell, d.ur, d.mir, d.gripper, dict(d.stations))
+        return Manipulator(self._cell, d.ur, d.mir, d.gripper, dict(d.stations), people=getattr(d, "people", None))
 
     def run(self, context) -> None:
         m = self._as_manipulator()
+        m.on_message = lambda text: context.events.add("workflow", f"{self.name}: {text}", "warning")
         workflow = FACTORIES[self.name](m, None)
         steps = workflow.steps()
         run = WorkflowRun(self.name, steps, m.sim_time_s, workflow.abort)

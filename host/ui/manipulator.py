@@ -21,6 +21,7 @@ from floorloop.host.drivers.gripper import RobotiqGripperDriver
 from floorloop.host.drivers.mir import MirClient
 from floorloop.host.drivers.station import ChargerDriver, JobStationDriver
 from floorloop.host.drivers.ur import UrDriver
+from floorloop.host.manipulation.people_watch import PeopleWatch
 from floorloop.host.ui.events import EventLog
 from floorloop.host.ui.fleet_ops import CommandError
 
@@ -40,6 +41,7 @@ class ManipulatorDevices:
     positions: list[str] = field(default_factory=list)  # the MiR map's named positions
     chargers: list[str] = field(default_factory=list)
     locks: dict[str, threading.Lock] = field(default_factory=dict)
+    people: PeopleWatch | None = None  # the MiR's scanners watched for people (workflows go round them)
 
     def __post_init__(self):
         for name in ["mir", "ur", "gripper"] + [f"station:{s}" for s in self.stations]:
@@ -58,7 +60,7 @@ class ManipulatorDevices:
         return self.locks[device]
 
     def close(self) -> None:
-        for driver in [self.mir, self.ur, self.gripper, *self.stations.values()]:
+        for driver in [self.mir, self.ur, self.gripper, *self.stations.values(), self.people]:
             if driver is not None:
                 try:
                     driver.close()

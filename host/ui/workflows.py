@@ -14,9 +14,9 @@ failure. One workflow runs at a time, on its own thread.
 
 Workflows are found at start-up in floorloop.host.manipulation.workflows, when that module exists
 and the cell has the manipulator: its `WORKFLOWS` (an iterable of Workflow objects, or of callables
-returning one, given the devices: `mir`, `ur`, `gripper`, `stations`, `cell`, with the gripper's and
-the stations' drivers behind their locks) are registered. A name the page knows but nobody
-registered answers "not available".
+returning one, given the devices: `mir`, `ur`, `gripper`, `stations`, `cell` and `people` (the MiR's
+scanners' people watch, or None), with the gripper's and the stations' drivers behind their locks) are
+registered. A name the page knows but nobody registered answers "not available".
 """
 from __future__ import annotations
 
@@ -127,6 +127,7 @@ class WorkflowDevices:
     stations: dict
     cell: object
     devices: object  # the ManipulatorDevices (its locks)
+    people: object = None  # its people watch (host/manipulation/people_watch.py), when the cell has one
 
     @property
     def present(self) -> bool:
@@ -139,7 +140,7 @@ class WorkflowDevices:
     def of(cls, devices, cell) -> WorkflowDevices:
         gripper = devices.gripper and Locked(devices.gripper, devices.lock("gripper"))
         stations = {name: Locked(driver, devices.lock(f"station:{name}")) for name, driver in devices.stations.items()}
-        return cls(devices.mir, devices.ur, gripper, stations, cell, devices)
+        return cls(devices.mir, devices.ur, gripper, stations, cell, devices, getattr(devices, "people", None))
 
 
 class WorkflowRegistry:
