@@ -219,22 +219,16 @@ class UrDriver:
                     until: Callable[[], bool] | None = None) -> bool:
         """moveJ; until as for move_linear (stopJ)."""
         joints = [float(q) for q in joints_rad]
-        if until is None:
-            self._checked_command("moveJ", lambda c: c.moveJ(joints, speed_rad_s, acceleration_rad_s2))
-            return True
-        return self._interruptible("moveJ", lambda c: c.moveJ(joints, speed_rad_s, acceleration_rad_s2, True),
-                                   until, lambda c: c.stopJ(acceleration_rad_s2))
+        return self._move("moveJ", lambda c, asynchronous: c.moveJ(joints, speed_rad_s, acceleration_rad_s2, asynchronous),
+                          until, lambda c: c.stopJ(acceleration_rad_s2))
 
     def move_linear(self, pose, speed_m_s: float = 0.25, acceleration_m_s2: float = 1.2,
                     until: Callable[[], bool] | None = None) -> bool:
         """moveL; with until, asynchronous and stopped (stopL, to rest) once until() is true: False then,
         True when the move reached its target."""
         target = [float(v) for v in pose]
-        if until is None:
-            self._checked_command("moveL", lambda c: c.moveL(target, speed_m_s, acceleration_m_s2))
-            return True
-        return self._interruptible("moveL", lambda c: c.moveL(target, speed_m_s, acceleration_m_s2, True),
-                                   until, lambda c: c.stopL(acceleration_m_s2))
+        return self._move("moveL", lambda c, asynchronous: c.moveL(target, speed_m_s, acceleration_m_s2, asynchronous),
+                          until, lambda c: c.stopL(acceleration_m_s2))
 
     def move_joints_to_pose(self, pose, speed_rad_s: float = 1.05, acceleration_rad_s2: float = 1.4,
                             until: Callable[[], bool] | None = None) -> bool:
@@ -242,26 +236,27 @@ class UrDriver:
         nearest the current ones and the joints move in joint space, so no singularity lies on the way.
         until as for move_linear (stopJ)."""
         target = [float(v) for v in pose]
-        if until is None:
-            self._checked_command("moveJ_IK", lambda c: c.moveJ_IK(target, speed_rad_s, acceleration_rad_s2))
-            return True
-        return self._interruptible("moveJ_IK", lambda c: c.moveJ_IK(target, speed_rad_s, acceleration_rad_s2, True),
-                                   until, lambda c: c.stopJ(acceleration_rad_s2))
+        return self._move("moveJ_IK",
+                          lambda c, asynchronous: c.moveJ_IK(target, speed_rad_s, acceleration_rad_s2, asynchronous),
+                          until, lambda c: c.stopJ(acceleration_rad_s2))
 
-    def _interruptible(self, name: str, start, until: Callable[[], bool], stop) -> bool:
-        """An asynchronous move watched every MOVE_POLL_S: True when it ends on its target, False when
-        until() stopped it (decelerated to rest); a safety stop or an ended script raise as for a
-        blocking move."""
+    def _move(self, name: str, start, until: Callable[[], bool] | None, stop) -> bool:
+        """start(control, asynchronous): blocking without until; with it, an asynchronous move watched
+        every MOVE_POLL_S: True when it ends on its target, False when until() stopped it (decelerated
+        to rest). A safety stop or an ended script raise either way."""
+        if until is None:
+            self._checked_command(name, lambda c: start(c, False))
+            return True
+
         def operation():
             return self._command("getAsyncOperationProgressEx", lambda c: c.getAsyncOperationProgressEx())
 
         before = operation().operationId()
-        self._checked_command(name, start)  # accepted at once; the move runs on
+        self._checked_command(name, lambda c: start(c, True))  # accepted at once; the move runs on
         while True:
             now = operation()  # done: this move's operation (a new id) no longer runs
             done = now.operationId() != before and not now.isAsyncOperationRunning()
-            status = self.status()
-            self._raise_if_stopped(name, status)
+            self._raise_if_stopped(name, self.status())
             if done:
                 return True
             if until():
