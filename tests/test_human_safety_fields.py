@@ -261,8 +261,13 @@ def crossroads_cell(tmp_path: Path, b_start_y: float) -> Path:
 
 def cross(tmp_path: Path, b_start_y: float) -> dict:
     with Floor(crossroads_cell(tmp_path, b_start_y)) as floor:
+        floor.clock.pause()  # both missions queued before either base moves: the same start on the sim clock
         a, a_result = floor.drive(GOAL, "mir")
         b, b_result = floor.drive((11.0, 0.6, -math.pi / 2), "mir_b")
+        for base in ("mir", "mir_b"):
+            with floor.client(base) as mir:
+                wait_for(lambda: mir.queue(), f"{base}'s mission queued", 30.0)
+        floor.clock.resume()
         for thread in (a, b):
             thread.join(timeout=240)
         state = floor.bases.floor_state()
