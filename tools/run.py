@@ -15,8 +15,15 @@ Commands, from --do (in order; then the program exits) or typed at the prompt:
     clear           clear the e-stop
     status          robot poses, battery, link (true at idle too: the drivers are serviced between missions)
     idle S          wait S seconds once the running missions have ended
+    arm on          power the manipulator's arm on (brakes released) and activate its gripper
+    name-tags [N]   the name-tag workflow (host/manipulation/name_tags.py) on N sheets (default 1)
+    charge          the charging workflow (host/manipulation/charging.py)
     quit
-A status line per robot is printed every --status-period seconds while missions run.
+A status line per robot is printed every --status-period seconds while missions run. The workflows run
+beside the robots' missions, one at a time, each step printed as it ends; stop and estop also abort
+a running workflow (after the move under way: its safe abort then puts the arm and what it holds away).
+They need the cell's mobile manipulator ([mir], [ur], [gripper]; not with --no-manipulator), with the
+MiR's scanners watched for people and the wrist and ToF cameras, as `floorloop cell` runs them.
 --ui serves the operator's web interface instead of the prompt (floorloop ui; docs/ui.md).
 """
 from __future__ import annotations
@@ -32,11 +39,14 @@ from floorloop.cells.description import DEFAULT_CELL, CellFileError, load_cell
 from floorloop.cells.laser_specs import LOCAL_PLANNERS
 from floorloop.host.drivers.errors import DeviceError
 from floorloop.host.fleet.controller import FleetController, FleetMission, FleetSettings
+from floorloop.host.manipulation.devices import connect_manipulator
+from floorloop.host.manipulation.workflows import ArmCameras, WorkflowRegistry
 from floorloop.host.recording import Recorder
-from floorloop.host.secrets import SecretsError
+from floorloop.host.secrets import SecretsError, load_secrets
 from floorloop.host.ui.session import new_watch
 from floorloop.host.vision.calibration import CalibrationError
 from floorloop.tools.cell_session import emulated_cell, fleet_session, robot_drivers, zenoh_client
+from floorloop.tools.cell_workflows import printer, watch_people
 from floorloop.tools.experiments import record_meta
 from floorloop.tools.ui import add_ui_arguments, serve
 
@@ -57,9 +67,10 @@ def status_lines(fleet: FleetController) -> list[str]:
 class Operator:
     """Runs the operator's commands; missions run on a worker thread so stop and estop act at once."""
 
-    def __init__(self, fleet: FleetController, status_period_s: float):
+    def __init__(self, fleet: FleetController, status_period_s: float, workflows: WorkflowRegistry | None = None):
         self.fleet = fleet
         self.status_period_s = status_period_s
+        self.workflows = workflows
         self._worker: threading.Thread | None = None
         self._pending_stop: str | None = None
 
@@ -71,6 +82,10 @@ class Operator:
             self._worker.join(self.status_period_s)
             if self.busy():
                 print("\n".join(status_lines(self.fleet)), flush=True)
+        running = self.workflows and self.workflows.running()
+        if running:
+            self.workflows.wait(running)
+            self._report(running)
 
     def execute(self, line: str) -> bool:
         """False when the operator asked to quit."""
@@ -83,6 +98,8 @@ class Operator:
         elif verb == "quit":
             self._halt("stop")
             return False
+        elif verb in ("arm", "name-tags", "charge"):
+            self._manipulator(verb, args)
         elif self.busy():
             print("missions are running: wait, or stop them first")
         elif verb == "go" and len(args) == 2:
@@ -102,8 +119,31 @@ class Operator:
             time.sleep(float(args[0]))
         else:
             print(f"unknown command {line!r}; commands: go R T, all [T ...], seq [T ...], stop, estop, clear, "
-                  f"status, idle S, quit")
+                  f"status, idle S, arm on, name-tags [N], charge, quit")
         return True
+
+    def _manipulator(self, verb: str, args: list[str]) -> None:
+        if self.workflows is None:
+            print(f"{verb}: no manipulator connected")
+            return
+        m = self.workflows.manipulator
+        try:
+            if verb == "arm":
+                if args != ["on"]:
+                    raise ValueError("the command is: arm on")
+                m.ur.power_on()
+                m.gripper.activate()
+                print("arm on, gripper activated", flush=True)
+                return
+            name, options = ("charging", {}) if verb == "charge" else ("name_tags", {"sheets": int(args[0]) if args else 1})
+            self.workflows.start(name, **options)
+            print(f"{name}: started", flush=True)
+        except (DeviceError, RuntimeError, ValueError) as error:
+            print(f"{verb}: {error}", flush=True)
+
+    def _report(self, name: str) -> None:
+        progress = self.workflows.progress(name)
+        print(f"{name}: {progress['state']}" + (f" ({progress['error']})" if progress["error"] else ""), flush=True)
 
     def _start(self, missions) -> None:
         def work():
@@ -119,6 +159,11 @@ class Operator:
         self._worker.start()
 
     def _halt(self, how: str) -> None:
+        running = self.workflows and self.workflows.running()
+        if running:
+            self.workflows.abort(running)
+            self.workflows.wait(running)
+            self._report(running)
         if self.busy():  # the worker owns the drivers: it stops the robots as it leaves
             self._pending_stop = how
             self.fleet.abort()
@@ -134,8 +179,25 @@ def describe(mission: FleetMission) -> str:
         f" ({mission.reason})" if mission.reason else "")
 
 
-def operate(fleet: FleetController, commands: list[str] | None, status_period_s: float) -> None:
-    operator = Operator(fleet, status_period_s)
+def connect_workflows(cell, endpoints: dict | None, session, secrets_path: str | None, recorder) -> WorkflowRegistry | None:
+    """The manipulator's workflows, when the cell has a mobile manipulator and it answers (else None, and why)."""
+    if cell.mir is None or cell.ur is None or cell.gripper is None:
+        return None
+    try:
+        if endpoints is not None:
+            m = connect_manipulator(cell, endpoints["manipulator"])
+        else:
+            m = connect_manipulator(cell, None, load_secrets(secrets_path).mir_credentials()[1])
+    except (DeviceError, OSError, RuntimeError, KeyError, TypeError, SecretsError) as error:
+        print(f"manipulator: not connected ({error!r}): no workflows", flush=True)
+        return None
+    watch_people(m, session)
+    return WorkflowRegistry(m, ArmCameras.open(session, cell), recorder, on_progress=printer("  "))
+
+
+def operate(fleet: FleetController, commands: list[str] | None, status_period_s: float,
+            workflows: WorkflowRegistry | None = None) -> None:
+    operator = Operator(fleet, status_period_s, workflows)
     print("\n".join(status_lines(fleet)), flush=True)
     if commands is not None:
         for command in commands:
@@ -188,7 +250,11 @@ def main(argv: list[str] | None = None) -> int:
             if args.ui:
                 serve(args, cell, fleet, watch, endpoints, session, sim if args.sim else None)
             else:
-                operate(fleet, args.do, args.status_period)
+                workflows = (None if args.no_manipulator
+                             else connect_workflows(cell, endpoints, session, args.secrets, recorder))
+                if workflows is not None:
+                    stack.callback(workflows.close)
+                operate(fleet, args.do, args.status_period, workflows)
         return 0
     except (CalibrationError, CellFileError, SecretsError, DeviceError, OSError) as error:
         print(f"floorloop run: {error}", file=sys.stderr)

@@ -29,6 +29,7 @@ from floorloop.host.drivers.station import connect_station
 from floorloop.host.drivers.ur import UrDriver
 from floorloop.host.fleet.controller import FleetController
 from floorloop.host.manipulation.people_watch import PeopleWatch
+from floorloop.host.manipulation.workflows import ArmCameras
 from floorloop.host.secrets import load_secrets
 from floorloop.host.ui.access import resolve_token
 from floorloop.host.ui.events import EventLog
@@ -62,7 +63,8 @@ def connect_devices(cell: CellDescription, endpoints: dict | None, secrets_path:
     """The manipulator's and stations' drivers: at the emulator's endpoints, or at the cell file's
     addresses (the MiR's password from the secrets file). A device that does not answer is left out,
     and the event log says so. With the cell's zenoh session, a MiR whose cell has [[laser_scanner]]
-    entries gets its people watched (the workflows go round them; the page draws them)."""
+    entries gets its people watched (the workflows go round them; the page draws them), and an arm its
+    wrist and ToF cameras (the workflows localise and detect the stations with them)."""
     emulated = (endpoints or {}).get("manipulator") if endpoints is not None else None
     if endpoints is not None and not emulated:
         return ManipulatorDevices.empty()
@@ -98,6 +100,8 @@ def connect_devices(cell: CellDescription, endpoints: dict | None, secrets_path:
             driver.connect()
             return driver
         devices.ur = attempt("UR5e", ur)
+        if devices.ur is not None and session is not None:
+            devices.cameras = ArmCameras.open(session, cell)
     if cell.gripper is not None:
         port = emulated.get("gripper_serial") if emulated else cell.gripper.serial_link
         if port is None:

@@ -1,14 +1,21 @@
-"""The registry of the manipulator's workflows: name -> start / abort / progress, for the operator's
-interface (host/ui/workflows.py discovers `WORKFLOWS` here) and any other caller (docs/architecture.md).
+"""The manipulator's workflows by name, for the callers that start them by name: `floorloop run`'s
+prompt (WorkflowRegistry: one at a time, on its own thread, with progress and abort) and the operator's
+interface (host/ui/workflows.py discovers `WORKFLOWS` here; docs/architecture.md).
 
-    registry = WorkflowRegistry(manipulator, localise=...)   # a host.manipulation.devices.Manipulator
+    cameras = ArmCameras.open(session, cell)               # the wrist and ToF cameras (None: the cell has none)
+    workflow = make_workflow("charging", m, cameras)       # a NameTags or Charging, options as keywords
+    registry = WorkflowRegistry(manipulator, cameras)      # a host.manipulation.devices.Manipulator
     registry.names()                        # ["name_tags", "charging"]
-    registry.start("charging", trials=...)  # on its own thread; one workflow at a time
-    registry.progress("charging")           # {"state", "step", "index", "total", "steps": [...], "error"}
-    registry.abort("charging")              # stops after the move under way, then the safe abort
+    registry.start("name_tags", sheets=2)   # on its own thread; one workflow at a time
+    registry.progress("name_tags")          # {"state", "step", "index", "total", "steps": [...], "error"}
+    registry.abort("name_tags")             # stops after the move under way, then the safe abort
+
+With cameras a workflow localises each station by its chessboard (the wrist camera) and detects it in
+the ToF camera's clouds, as `floorloop cell` runs them; without, it takes the stations where the MiR's
+localisation and the cell file put them.
 
 For the operator interface each entry of WORKFLOWS is a callable given its devices (mir, ur, gripper,
-stations, and the cell when it has one) that returns an object with name, title, steps and
+stations, the cell, people and cameras) that returns an object with name, title, steps and
 run(context): run() drives the engine and reports each step to context.step(i) as it starts, and
 between steps context.check_abort() (raises to abort: the safe abort then runs).
 """
@@ -17,16 +24,49 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 
-from floorloop.cells.description import load_cell
+from floorloop.cells.description import CellDescription, load_cell
 from floorloop.host.manipulation.charging import Charging, ChargingOptions
+from floorloop.host.manipulation.detection import DepthCamera, detect_station
 from floorloop.host.manipulation.devices import Manipulator
+from floorloop.host.manipulation.localise import WristCamera, locate_by_board
 from floorloop.host.manipulation.name_tags import NameTagOptions, NameTags
 from floorloop.host.manipulation.workflow import Progress, WorkflowError, WorkflowRun
 
 FACTORIES = {
-    "name_tags": lambda m, localise, **options: NameTags(m, NameTagOptions(**options), localise),
-    "charging": lambda m, localise, **options: Charging(m, ChargingOptions(**options), localise),
+    "name_tags": lambda m, options, localise, detect: NameTags(m, NameTagOptions(**options), localise, detect),
+    "charging": lambda m, options, localise, detect: Charging(m, ChargingOptions(**options), localise, detect),
 }
+
+
+@dataclass
+class ArmCameras:
+    """The manipulator's wrist and ToF cameras, their frames over zenoh."""
+    wrist: WristCamera
+    tof: DepthCamera
+
+    @classmethod
+    def open(cls, session, cell: CellDescription) -> ArmCameras | None:
+        if cell.wrist_camera is None or cell.tof_camera is None:
+            return None
+        return cls(WristCamera(session, cell.name), DepthCamera(session, cell.name))
+
+    def close(self) -> None:
+        self.wrist.close()
+        self.tof.close()
+
+
+def make_workflow(name: str, m: Manipulator, cameras: ArmCameras | None = None, **options):
+    """The workflow name on m, its options (NameTagOptions', ChargingOptions' fields) as keywords."""
+    if name not in FACTORIES:
+        raise KeyError(f"no workflow {name!r} (known: {', '.join(FACTORIES)})")
+    localise = detect = None
+    if cameras is not None:
+        def localise(station):
+            return locate_by_board(m, station, cameras.wrist)
+
+        def detect(station):
+            return detect_station(m, station, cameras.tof)
+    return FACTORIES[name](m, options, localise, detect)
 
 
 @dataclass
@@ -40,8 +80,9 @@ class _Entry:
 @dataclass
 class WorkflowRegistry:
     manipulator: Manipulator
-    localise: object = None  # station -> frame (host/manipulation/localise.py); None: the MiR's localisation
+    cameras: ArmCameras | None = None
     recorder: object = None
+    on_progress: object = None  # called with every Progress too (a printer, for one)
     _runs: dict[str, _Entry] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -49,20 +90,32 @@ class WorkflowRegistry:
         return list(FACTORIES)
 
     def start(self, name: str, **options) -> WorkflowRun:
-        if name not in FACTORIES:
-            raise KeyError(f"no workflow {name!r} (known: {', '.join(FACTORIES)})")
         with self._lock:
             if any(e.thread.is_alive() for e in self._runs.values()):
                 raise RuntimeError("a workflow is running: abort it first")
-            workflow = FACTORIES[name](self.manipulator, self.localise, **options)
+            workflow = make_workflow(name, self.manipulator, self.cameras, **options)
             entry = _Entry(None, None)
             run = WorkflowRun(name, workflow.steps(), self.manipulator.sim_time_s, workflow.abort, self.recorder,
-                              lambda p: setattr(entry, "last", p))
+                              lambda p: self._progressed(entry, p))
             entry.run = run
             entry.thread = threading.Thread(target=self._work, args=(entry,), name=f"workflow-{name}", daemon=True)
             self._runs[name] = entry
             entry.thread.start()
             return run
+
+    def _progressed(self, entry: _Entry, progress: Progress) -> None:
+        entry.last = progress
+        if self.on_progress is not None:
+            self.on_progress(progress)
+
+    def running(self) -> str | None:
+        """The name of the workflow running now, or None."""
+        return next((name for name, e in self._runs.items() if e.thread.is_alive()), None)
+
+    def close(self) -> None:
+        for closable in (self.manipulator, self.cameras):
+            if closable is not None:
+                closable.close()
 
     def _work(self, entry: _Entry) -> None:
         try:
@@ -96,7 +149,8 @@ class _UiWorkflow:
         self._manipulator = None
         cell = getattr(devices, "cell", None)
         self._cell = cell if cell is not None else load_cell()
-        probe = FACTORIES[name](self._as_manipulator(), None)
+        self._cameras = getattr(devices, "cameras", None)
+        probe = make_workflow(name, self._as_manipulator(), self._cameras)
         self.steps = tuple(s.name.strip() for s in probe.steps())
 
     def _as_manipulator(self) -> Manipulator:
@@ -106,7 +160,7 @@ class _UiWorkflow:
     def run(self, context) -> None:
         m = self._as_manipulator()
         m.on_message = lambda text: context.events.add("workflow", f"{self.name}: {text}", "warning")
-        workflow = FACTORIES[self.name](m, None)
+        workflow = make_workflow(self.name, m, self._cameras)
         steps = workflow.steps()
         run = WorkflowRun(self.name, steps, m.sim_time_s, workflow.abort)
         for index, step in enumerate(steps):

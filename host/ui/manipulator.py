@@ -22,6 +22,7 @@ from floorloop.host.drivers.mir import MirClient
 from floorloop.host.drivers.station import ChargerDriver, JobStationDriver
 from floorloop.host.drivers.ur import UrDriver
 from floorloop.host.manipulation.people_watch import PeopleWatch
+from floorloop.host.manipulation.workflows import ArmCameras
 from floorloop.host.ui.events import EventLog
 from floorloop.host.ui.fleet_ops import CommandError
 
@@ -42,6 +43,7 @@ class ManipulatorDevices:
     chargers: list[str] = field(default_factory=list)
     locks: dict[str, threading.Lock] = field(default_factory=dict)
     people: PeopleWatch | None = None  # the MiR's scanners watched for people (workflows go round them)
+    cameras: ArmCameras | None = None  # the wrist and ToF cameras (workflows localise and detect with them)
 
     def __post_init__(self):
         for name in ["mir", "ur", "gripper"] + [f"station:{s}" for s in self.stations]:
@@ -60,7 +62,7 @@ class ManipulatorDevices:
         return self.locks[device]
 
     def close(self) -> None:
-        for driver in [self.mir, self.ur, self.gripper, *self.stations.values(), self.people]:
+        for driver in [self.mir, self.ur, self.gripper, *self.stations.values(), self.people, self.cameras]:
             if driver is not None:
                 try:
                     driver.close()
