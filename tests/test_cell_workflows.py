@@ -5,7 +5,8 @@ Modbus TCP, the wrist camera's frames over zenoh for the chessboard), measured o
   localises the station by its chessboard), and the refusals before anything moves;
 - a jam at the socket (the host's drawing of the socket 6 mm off): the arm's protective stop, one
   retry after re-localising, then the safe abort with the plug back in its holder;
-- (FLOORLOOP_CELL_SHEETS > 0, make scenarios) name-tag sheets printed and cut, with the print and cut
+- name-tag sheets printed and cut (FLOORLOOP_CELL_SHEETS, 2 here: the second finds the printer's and the
+  cutter's trays cleared by the first; FLOORLOOP_CELL_TAGS a sheet, 2 here), with the print and cut
   placement errors from the sheet's truth and the cycle times on the cell's clock.
 Trials: FLOORLOOP_CHARGE_TRIALS (1 here; make scenarios runs 100 through `floorloop cell charge`)."""
 import argparse
@@ -28,7 +29,7 @@ from floorloop.tools import cell_charging, cell_name_tags, cell_workflows
 from floorloop.tools.cell_workflows import connect_manipulator, emulated_manipulator, prepared, watch_people
 
 TRIALS = int(os.environ.get("FLOORLOOP_CHARGE_TRIALS", "1"))
-SHEETS = int(os.environ.get("FLOORLOOP_CELL_SHEETS", "0"))
+SHEETS = int(os.environ.get("FLOORLOOP_CELL_SHEETS", "2"))
 
 
 def near_the_charger(text: str) -> str:
@@ -91,9 +92,9 @@ def test_a_jam_at_the_socket_stops_the_arm_and_the_abort_puts_the_plug_back(cell
     assert truth["ur"]["safety_mode"] == "NORMAL"
 
 
-@pytest.mark.skipif(SHEETS == 0, reason="FLOORLOOP_CELL_SHEETS=N runs N name-tag sheets (make scenarios)")
+@pytest.mark.skipif(SHEETS == 0, reason="FLOORLOOP_CELL_SHEETS=0")
 def test_name_tag_sheets_printed_and_cut_within_the_bars(tmp_path, capsys):
-    args = argparse.Namespace(cell=str(DEFAULT_CELL), sheets=SHEETS, tags=int(os.environ.get("FLOORLOOP_CELL_TAGS", "4")),
+    args = argparse.Namespace(cell=str(DEFAULT_CELL), sheets=SHEETS, tags=int(os.environ.get("FLOORLOOP_CELL_TAGS", "2")),
                               faults=bool(os.environ.get("FLOORLOOP_CELL_FAULTS")))
     with Recorder(tmp_path / "tags.jsonl") as recorder:
         ok = cell_name_tags.run(args, tmp_path, recorder)

@@ -159,6 +159,22 @@ def test_a_sheet_pushed_into_the_corner_prints_true_and_one_left_where_released_
     assert rig.stations["printer"].job_duration_s == pytest.approx(SPEC.sheet.tags * SPEC.printer_s_per_tag)
 
 
+def test_the_printed_sheet_taken_off_the_screen_clears_the_printers_tray_for_the_next_sheet(rig):
+    placed = place_on_printer(rig, 0.0, 0.0, 0.0, push=True)
+    print_sheet(rig, placed)
+    printer = rig.stations["printer"]
+    refused = printer.start_job()  # the printed sheet still lies on the screen
+    rig.pick("printer", *CORNER)
+    rig.run(0.05)
+    print(f"a start with the printed sheet on the screen: {refused.name}; taken off: tray "
+          f"{'occupied' if printer.part_in_tray else 'clear'}, printer {printer.state.name}")
+    assert refused.name == "REFUSED_TRAY_OCCUPIED" and placed.support == "module"
+    assert not printer.part_in_tray and printer.state.name == "IDLE"
+    printer.set_part_in_tray(True)  # a part the world did not put there (the station_tray fault) stays
+    rig.run(0.05)
+    assert printer.part_in_tray
+
+
 def test_pushing_into_the_corner_removes_the_error_within_the_capture_range():
     rig = Rig()
     pushed = place_on_printer(rig, 0.004, 0.003, 0.02, push=True)

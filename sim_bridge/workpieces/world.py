@@ -97,6 +97,7 @@ class Workpieces:
         self._against_lid = False
         self._sealed = 0
         self._job_sheet: dict[str, Sheet | None] = {}
+        self._product: dict[str, Sheet | None] = {}  # station -> the sheet its last job finished, while it lies there
         self.plug_contacts = False
         if self.cutter in self.station_tops:
             body = station_body(cell, self.cutter)
@@ -358,6 +359,11 @@ class Workpieces:
                 done = self._job_sheet.get(name)
                 if done is not None and done.support == name:
                     self._finish(kind, done)
+                    self._product[name] = done
+            product = self._product.get(name)
+            if product is not None and product.support != name:  # the finished sheet taken off: the tray is clear
+                model.set_part_in_tray(False)
+                self._product[name] = None
             self._job_seen[name] = (state, counter)
         if self.lid is not None and self.cutter in self.stations:
             model = self.stations[self.cutter]
