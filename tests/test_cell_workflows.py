@@ -30,6 +30,7 @@ from floorloop.tools.cell_workflows import connect_manipulator, emulated_manipul
 
 TRIALS = int(os.environ.get("FLOORLOOP_CHARGE_TRIALS", "1"))
 SHEETS = int(os.environ.get("FLOORLOOP_CELL_SHEETS", "2"))
+TAGS = int(os.environ.get("FLOORLOOP_CELL_TAGS", "2"))
 
 
 def near_the_charger(text: str) -> str:
@@ -94,13 +95,12 @@ def test_a_jam_at_the_socket_stops_the_arm_and_the_abort_puts_the_plug_back(cell
 
 @pytest.mark.skipif(SHEETS == 0, reason="FLOORLOOP_CELL_SHEETS=0")
 def test_name_tag_sheets_printed_and_cut_within_the_bars(tmp_path, capsys):
-    args = argparse.Namespace(cell=str(DEFAULT_CELL), sheets=SHEETS, tags=int(os.environ.get("FLOORLOOP_CELL_TAGS", "2")),
-                              faults=bool(os.environ.get("FLOORLOOP_CELL_FAULTS")))
-    with Recorder(tmp_path / "tags.jsonl") as recorder:
-        ok = cell_name_tags.run(args, tmp_path, recorder)
+    code = cell_workflows.main(["name-tags", "--sim", "--sheets", str(SHEETS), "--tags", str(TAGS),
+                                *(["--faults"] if os.environ.get("FLOORLOOP_CELL_FAULTS") else []), "--out", str(tmp_path)])
     printed = capsys.readouterr().out
     print(printed)
-    assert ok, printed
+    assert code == 0, printed
+    assert f"| sheets printed and cut, fully automatic | 10 | 10 of 10 | {SHEETS} of {SHEETS} |" in printed
     assert (tmp_path / "name_tags_gantt.png").exists() and (tmp_path / "name_tags_errors.png").exists()
     np.testing.assert_array_less(0, (tmp_path / "name_tags_errors.png").stat().st_size)
 
@@ -181,3 +181,12 @@ def test_the_second_workshop_moves_each_station_with_its_working_position_and_ma
     boxes = {c.name: {o.name: o for o in c.mir.map.obstacles} for c in (default, other)}
     assert boxes[other.name]["printer"].x_min_m == pytest.approx(boxes[default.name]["printer"].x_min_m - 3.0)
     assert other.mir.start != default.mir.start
+
+
+def test_a_patterns_rotation_is_its_smallest_angle_whichever_way_its_top_edge_points():
+    """The cut holes are measured from the sheet's top-right corner: their top edge points along -x, where
+    atan2 jumps from pi to -pi (a 0.008 deg turn printed as 359.992 deg before)."""
+    nominal = [(0.5225, 0.018), (0.0325, 0.018), (0.5225, 0.346), (0.0325, 0.346)]
+    turned = [(x, y - 0.0001 * (0.5225 - x) / 0.49) for x, y in nominal]  # the far end 0.1 mm down: 0.0117 deg
+    _, _, rotation = cell_name_tags.marks_error(turned, nominal)
+    assert math.degrees(rotation) == pytest.approx(math.degrees(math.atan2(0.0001, 0.49)), abs=1e-6)

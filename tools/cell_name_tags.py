@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from floorloop.host.geometry import wrap_angle
 from floorloop.host.manipulation.cell_frames import arm_base_to_world, working_pose
 from floorloop.host.manipulation.detection import DepthCamera, detect_station
 from floorloop.host.manipulation.localise import WristCamera, locate_by_board
@@ -55,7 +56,7 @@ def marks_error(measured, nominal) -> tuple[float, float, float]:
     error = np.abs(measured - nominal)
     top = measured[1] - measured[0]
     nominal_top = nominal[1] - nominal[0]
-    rotation = math.atan2(top[1], top[0]) - math.atan2(nominal_top[1], nominal_top[0])
+    rotation = wrap_angle(math.atan2(top[1], top[0]) - math.atan2(nominal_top[1], nominal_top[0]))
     return float(error[:, 0].max()), float(error[:, 1].max()), abs(rotation)
 
 
