@@ -16,9 +16,10 @@ import numpy as np
 from floorloop.host.geometry import wrap_angle
 from floorloop.host.manipulation.cell_frames import working_pose
 from floorloop.host.manipulation.charging import Charging, ChargingOptions
-from floorloop.host.manipulation.detection import DepthCamera, detect_station
-from floorloop.host.manipulation.localise import WristCamera, locate_by_board
+from floorloop.host.manipulation.detection import DepthCamera
+from floorloop.host.manipulation.localise import WristCamera
 from floorloop.host.manipulation.workflow import WorkflowRefused, WorkflowRun
+from floorloop.host.manipulation.workflows import ArmCameras, make_workflow
 from floorloop.tools.cell_workflows import (
     cell_manipulator,
     connect_manipulator,
@@ -95,9 +96,7 @@ def fresh_trial(m, camera, depth, noise=(0.0, 0.0, 0.0)) -> Charging:
     """A trial's workflow, after sending the base off the working position so that each trial parks afresh."""
     park = working_pose(m.cell, "charger")
     m.drive_to(park[0], park[1] - 0.6, park[2])
-    return Charging(m, ChargingOptions(park_offset=noise, charge_s=3.0),
-                    localise=lambda station: locate_by_board(m, station, camera),
-                    detect=lambda station: detect_station(m, station, depth))
+    return make_workflow("charging", m, ArmCameras(camera, depth), park_offset=noise, charge_s=3.0)
 
 
 def _refusal_cases(args, sim, m) -> list[tuple[str, str | None, bool]]:

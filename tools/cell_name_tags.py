@@ -22,9 +22,10 @@ import zenoh
 
 from floorloop.host.geometry import wrap_angle
 from floorloop.host.manipulation.cell_frames import arm_base_to_world, working_pose
-from floorloop.host.manipulation.detection import DepthCamera, detect_station
-from floorloop.host.manipulation.localise import WristCamera, locate_by_board
-from floorloop.host.manipulation.name_tags import NameTagOptions, NameTags
+from floorloop.host.manipulation.detection import DepthCamera
+from floorloop.host.manipulation.localise import WristCamera
+from floorloop.host.manipulation.name_tags import NameTags
+from floorloop.host.manipulation.workflows import ArmCameras, make_workflow
 from floorloop.tools.cell_charging import human_contact_row, write_meta
 from floorloop.tools.cell_workflows import (
     cell_manipulator,
@@ -67,9 +68,7 @@ def edit_tags(tags: int | None):
 
 
 def name_tags(m, camera, depth, sheets: int, injections: dict | None = None) -> NameTags:
-    return NameTags(m, NameTagOptions(sheets=sheets, faults=injections or {}),
-                    localise=lambda station: locate_by_board(m, station, camera),
-                    detect=lambda station: detect_station(m, station, depth))
+    return make_workflow("name_tags", m, ArmCameras(camera, depth), sheets=sheets, faults=injections or {})
 
 
 def one_run(args, recorder, sheets: int, fault: str | None = None) -> dict:
