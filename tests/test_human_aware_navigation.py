@@ -13,6 +13,7 @@ import pytest
 
 from floorloop.cells import zenoh_keys
 from floorloop.cells.description import DEFAULT_CELL, load_cell
+from floorloop.host.drivers.ur import UrSafetyStop
 from floorloop.host.manipulation.base_navigation import (
     BASE_CLEARANCE_M,
     KEEP_CLOSE_M,
@@ -284,6 +285,22 @@ def test_a_person_stepping_within_reach_stops_the_arm_under_way_and_it_goes_on_o
     assert m.reach_stops == stops + 1 and "the arm stopped" in messages[count]
     assert held and travel < 5e-4, "the arm stood while the person was within its reach"
     assert abs(lifted - 0.06) < 0.002, "and went on to its target once they had left"
+
+
+def test_a_protective_stop_under_a_watched_move_ends_it_as_it_ends_a_blocking_one(cell):
+    """With people watched the moves are the UR's asynchronous ones: a protective stop mid-move is still
+    the driver's UrSafetyStop, and the arm stands."""
+    sim, m, _ = cell
+    start = m.tool_now()
+    threading.Timer(0.5, sim.inject, ({"kind": "ur_protective_stop", "reason": "collision"},)).start()
+    with pytest.raises(UrSafetyStop, match="protective stop") as stopped:
+        m.lift(0.06, fine=True)  # 2 s unhindered
+    status = m.ur.status()
+    print(f"\n{stopped.value}; the arm's joints at {max(map(abs, status.joint_speeds_rad_s)):.4f} rad/s")
+    assert status.protective_stopped and max(map(abs, status.joint_speeds_rad_s)) < 1e-3
+    m.ur.clear_errors()
+    m.move_tool(start, True, "back where it started")  # and it moves again once cleared
+    assert m.ur.status().ready and np.linalg.norm(m.tool_now()[:3, 3] - start[:3, 3]) < 1e-4
 
 
 def test_garbage_on_the_scanners_key_is_counted_and_the_watch_goes_on(cell):
