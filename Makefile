@@ -159,6 +159,7 @@ scenarios: build
 	  FLOORLOOP_TILT_FULL=1 FLOORLOOP_PASSING_TRIALS=100 $(PY) -m pytest -q -s -p no:cacheprovider \
 	  tests/test_scan_identification.py tests/test_tilted_scanner.py tests/test_passing.py || status=1; \
 	FLOORLOOP_HUMAN_FIELD_TRIALS=10 $(PY) -m pytest -q -p no:cacheprovider tests/test_human_safety_fields.py || status=1; \
+	FLOORLOOP_HUMAN_AWARE_CELLS=1 $(PY) -m pytest -q -s -p no:cacheprovider tests/test_human_aware_navigation.py -k another_cell || status=1; \
 	exit $$status
 
 bench: build
