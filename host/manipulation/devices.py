@@ -152,10 +152,12 @@ class Manipulator:
         """Runs move(until) (a UrDriver move) so that the arm does not move while a person is within its
         reach: it starts once none is, stops (decelerated to rest) when one steps in, and goes on to
         the same target once they have left."""
+        if self.people is None:
+            move(None)
+            return
         arm = self._arm_on_floor()  # the base stands while the arm moves
-        until = None if self.people is None else (lambda: self.person_in_reach(arm) is not None)
         self.wait_for_clear_reach(arm)
-        while not move(until):
+        while not move(lambda: self.person_in_reach(arm) is not None):
             self.reach_stops += 1
             self.on_message("the arm stopped: a person stepped within its reach")
             self.wait_for_clear_reach(arm)

@@ -149,13 +149,13 @@ class _UiWorkflow:
         self._manipulator = None
         cell = getattr(devices, "cell", None)
         self._cell = cell if cell is not None else load_cell()
-        self._cameras = getattr(devices, "cameras", None)
+        self._cameras = devices.cameras
         probe = make_workflow(name, self._as_manipulator(), self._cameras)
         self.steps = tuple(s.name.strip() for s in probe.steps())
 
     def _as_manipulator(self) -> Manipulator:
         d = self._devices
-        return Manipulator(self._cell, d.ur, d.mir, d.gripper, dict(d.stations), people=getattr(d, "people", None))
+        return Manipulator(self._cell, d.ur, d.mir, d.gripper, dict(d.stations), people=d.people)
 
     def run(self, context) -> None:
         m = self._as_manipulator()

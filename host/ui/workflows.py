@@ -15,8 +15,8 @@ failure. One workflow runs at a time, on its own thread.
 Workflows are found at start-up in floorloop.host.manipulation.workflows, when that module exists
 and the cell has the manipulator: its `WORKFLOWS` (an iterable of Workflow objects, or of callables
 returning one, given the devices: `mir`, `ur`, `gripper`, `stations`, `cell`, `people` (the MiR's
-scanners' people watch, or None) and `cameras` (the arm's wrist and ToF cameras, or None), with the gripper's and the stations' drivers behind their locks) are
-registered. A name the page knows but nobody registered answers "not available".
+scanners' people watch, or None) and `cameras` (the arm's wrist and ToF cameras, or None), with the
+gripper's and the stations' drivers behind their locks) are registered. A name the page knows but nobody registered answers "not available".
 """
 from __future__ import annotations
 
@@ -141,8 +141,7 @@ class WorkflowDevices:
     def of(cls, devices, cell) -> WorkflowDevices:
         gripper = devices.gripper and Locked(devices.gripper, devices.lock("gripper"))
         stations = {name: Locked(driver, devices.lock(f"station:{name}")) for name, driver in devices.stations.items()}
-        return cls(devices.mir, devices.ur, gripper, stations, cell, devices, getattr(devices, "people", None),
-                   getattr(devices, "cameras", None))
+        return cls(devices.mir, devices.ur, gripper, stations, cell, devices, devices.people, devices.cameras)
 
 
 class WorkflowRegistry:
